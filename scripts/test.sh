@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# Installs whatever the tests need that is missing (idempotently), then runs the test suite:
+# the fast unit tests, the small real-solver tests (marker `solver`) and the end-to-end runs (`slow`).
+# Extra arguments go to pytest.
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+PWF_EXTRAS="solvers,test" bash "$here/scripts/install.sh"
+venv="${PWF_VENV:-$here/.venv}"
+cd "$here"
+"$venv/bin/ruff" check proppant_wf tests bench
+exec "$venv/bin/python" -m pytest -q "$@"
