@@ -84,3 +84,8 @@ def format_quantity(si_value: float, unit: str, dimension: str, digits: int = 4)
 
 def _examples(dimension: str) -> str:
     return "e.g. " + ", ".join(f"'1 {u}'" for u in list(UNITS[dimension])[:3])
+
+
+def exact(value: float) -> str:
+    """The shortest decimal that reads back as the same double (for solver input files)."""
+    return repr(float(value))

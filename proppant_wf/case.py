@@ -1,0 +1,356 @@
+"""The Case: one laboratory configuration, read from YAML, validated, in SI units.
+
+Every quantity in a case file carries its unit (``41.4 MPa``, ``6000 psi``, ``2 lb/ft2``). Every
+invalid value is refused before any solver starts, with one line that names the field, the value and
+the allowed range (:class:`CaseError`).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from . import materials, units
+
+
+class CaseError(ValueError):
+    """An invalid case: the message is one line naming the field, the value and what is allowed."""
+
+
+@dataclass(frozen=True)
+class Concentration:
+    """How much proppant: a number of layers (1 = full monolayer) or a mass per fracture-face area."""
+
+    layers: int | None = 1
+    areal_density: float | None = None  # kg/m^2
+    coverage: float = 0.75  # projected-area fraction of a full monolayer (random discs jam at ~0.82)
+
+
+@dataclass(frozen=True)
+class Plates:
+    length_x: float = 10e-3
+    length_y: float = 10e-3
+    thickness: float = 5e-3
+
+
+@dataclass(frozen=True)
+class DemControls:
+    """LIGGGHTS controls. Defaults are chosen for quasi-static closure; see docs/dem.md."""
+
+    contact_model: str = "hertz"
+    restitution: float = 0.3  # numerical damping of the contacts; the result is quasi-static
+    density_scale: float = 100.0  # mass scaling for quasi-static runs (larger stable time step)
+    timestep_fraction: float = 0.15  # of the Rayleigh time of the smallest grain
+    force_tolerance: float = 0.01  # |F/F_target - 1| for "reached"
+    kinetic_energy_tolerance: float = 1e-9  # kinetic energy / (F_target * mean diameter)
+    check_interval: int = 2000  # steps between checks of the hold criteria
+    max_steps: int = 400_000  # per closure pressure
+    servo_velocity: float = 0.05  # m/s, the top plate's top speed
+    plate_cells: int = 8  # each plate is plate_cells^2 * 2 triangles
+    clearance: float = 2e-6  # m, initial gap above the tallest grain
+    seating_pressure: float = 0.1e6  # Pa, light load that seats the pack: its width is the initial width
+    mpi_ranks: int = 1
+    seed: int = 1
+
+
+@dataclass(frozen=True)
+class Case:
+    """A validated case (SI inside)."""
+
+    name: str
+    proppant: materials.Proppant
+    size_distribution: materials.SizeDistribution
+    size_label: str
+    concentration: Concentration
+    rock: materials.Rock
+    plates: Plates
+    closure_pressures: tuple[float, ...]
+    dem: DemControls
+    mechanisms: dict[str, Any] = field(default_factory=dict)
+    flow: dict[str, Any] = field(default_factory=dict)
+    source: dict[str, Any] = field(default_factory=dict)  # the YAML as read, for provenance
+
+    def section(self, name: str) -> Any:
+        """A section as plain data (for stage hashing)."""
+        return _plain(getattr(self, name))
+
+
+DEFAULT_PRESSURES = ("6.9 MPa", "13.8 MPa", "27.6 MPa", "41.4 MPa")
+_TOP_KEYS = {"name", "proppant", "concentration", "rock", "plates", "closure_pressures", "dem",
+             "mechanisms", "flow"}
+
+
+def load(path: str | Path) -> Case:
+    """Read and validate a case file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise CaseError(f"case file {str(path)!r}: cannot be read ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark else ""
+        raise CaseError(f"case file {str(path)!r}: not valid YAML{where}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise CaseError(f"case file {str(path)!r}: must be a mapping of sections, got {type(data).__name__}")
+    data.setdefault("name", path.stem)
+    return from_dict(data)
+
+
+def from_dict(data: dict[str, Any]) -> Case:
+    """Validate a case given as a mapping (the parsed YAML)."""
+    source = copy.deepcopy(data)
+    unknown = set(data) - _TOP_KEYS
+    if unknown:
+        key = sorted(unknown)[0]
+        raise CaseError(f"{key}: unknown section; allowed sections are {', '.join(sorted(_TOP_KEYS))}")
+    name = str(data.get("name", "case"))
+    if not name.replace("_", "").replace("-", "").replace(".", "").isalnum():
+        raise CaseError(f"name: {name!r} may contain only letters, digits, '_', '-' and '.'")
+    proppant, distribution, size_label = _proppant(data.get("proppant", "ceramic"))
+    pressures = _pressures(data.get("closure_pressures", list(DEFAULT_PRESSURES)))
+    dem = _dem(data.get("dem", {}))
+    if dem.seating_pressure >= pressures[0]:
+        raise CaseError(f"dem.seating_pressure: {dem.seating_pressure / 1e6:g} MPa must be below the first "
+                        f"closure pressure ({pressures[0] / 1e6:g} MPa)")
+    return Case(
+        name=name,
+        proppant=proppant,
+        size_distribution=distribution,
+        size_label=size_label,
+        concentration=_concentration(data.get("concentration", {"layers": 1})),
+        rock=_rock(data.get("rock", "sandstone_2h")),
+        plates=_plates(data.get("plates", {})),
+        closure_pressures=pressures,
+        dem=dem,
+        mechanisms=_mapping(data.get("mechanisms", {}), "mechanisms"),
+        flow=_mapping(data.get("flow", {}), "flow"),
+        source=source,
+    )
+
+
+# --- sections ---------------------------------------------------------------------------------------
+
+def _proppant(value: Any) -> tuple[materials.Proppant, materials.SizeDistribution, str]:
+    if isinstance(value, str):
+        value = {"type": value}
+    section = _mapping(value, "proppant")
+    _only(section, "proppant", {"type", "sieve", "diameter", "size_distribution", "youngs_modulus",
+                                 "poisson_ratio", "apparent_modulus", "stiffness_ratio", "friction",
+                                 "density", "crushing_strength"})
+    kind = section.get("type", "ceramic")
+    if kind not in (*materials.PROPPANTS, "custom"):
+        raise CaseError(f"proppant.type: {kind!r} is not known; allowed: "
+                        f"{', '.join([*materials.PROPPANTS, 'custom'])}")
+    base = materials.PROPPANTS.get(kind, materials.PROPPANTS["ceramic"])
+    if kind == "custom":
+        for key in ("youngs_modulus", "density"):
+            if key not in section:
+                raise CaseError(f"proppant.{key}: required for a custom proppant")
+    changes: dict[str, Any] = {"name": kind}
+    ranges = {
+        "youngs_modulus": ("pressure", 1e8, 1e12, "GPa"),
+        "apparent_modulus": ("pressure", 1e6, 1e12, "GPa"),
+        "density": ("density", 100.0, 2e4, "kg/m3"),
+        "crushing_strength": ("pressure", 1e5, 1e10, "MPa"),
+    }
+    for key, (dim, lo, hi, unit) in ranges.items():
+        if key in section:
+            changes[key] = _quantity(section[key], dim, f"proppant.{key}", lo, hi, unit)
+    for key, lo, hi in (("poisson_ratio", 0.0, 0.49), ("stiffness_ratio", 0.1, 10.0), ("friction", 0.0, 2.0)):
+        if key in section:
+            changes[key] = _number(section[key], f"proppant.{key}", lo, hi)
+    proppant = dataclasses.replace(base, **changes)
+
+    given = [k for k in ("sieve", "diameter", "size_distribution") if k in section]
+    if len(given) > 1:
+        raise CaseError(f"proppant.{given[1]}: give only one of sieve, diameter, size_distribution")
+    if "diameter" in section:
+        d = _quantity(section["diameter"], "length", "proppant.diameter", 20e-6, 5e-3, "mm")
+        return proppant, materials.single_size(d), f"{d * 1e3:.3g} mm"
+    if "size_distribution" in section:
+        return proppant, _size_distribution(section["size_distribution"]), "custom"
+    sieve = str(section.get("sieve", "20/40"))
+    if sieve not in materials.SIEVES:
+        raise CaseError(f"proppant.sieve: {sieve!r} is not known; allowed: {', '.join(materials.SIEVES)}")
+    return proppant, materials.sieve_distribution(sieve, kind), sieve
+
+
+def _size_distribution(value: Any) -> materials.SizeDistribution:
+    field_name = "proppant.size_distribution"
+    if not isinstance(value, list) or not value:
+        raise CaseError(f"{field_name}: must be a list of {{d_min, d_max, mass_fraction}} bins")
+    bins = []
+    for i, item in enumerate(value):
+        f = f"{field_name}[{i}]"
+        item = _mapping(item, f)
+        _only(item, f, {"d_min", "d_max", "mass_fraction"})
+        lo = _quantity(item.get("d_min"), "length", f"{f}.d_min", 20e-6, 5e-3, "mm")
+        hi = _quantity(item.get("d_max"), "length", f"{f}.d_max", lo, 5e-3, "mm")
+        bins.append(materials.SizeBin(lo, hi, _number(item.get("mass_fraction"), f"{f}.mass_fraction", 0, 1)))
+    total = sum(b.mass_fraction for b in bins)
+    if abs(total - 1.0) > 1e-6:
+        raise CaseError(f"{field_name}: mass fractions sum to {total:.6g}; they must sum to 1")
+    return materials.SizeDistribution(tuple(bins))
+
+
+def _concentration(value: Any) -> Concentration:
+    section = _mapping(value, "concentration")
+    _only(section, "concentration", {"layers", "areal_density", "coverage"})
+    if "layers" in section and "areal_density" in section:
+        raise CaseError("concentration.areal_density: give either layers or areal_density, not both")
+    coverage = _number(section.get("coverage", 0.75), "concentration.coverage", 0.3, 0.8)
+    if "areal_density" in section:
+        rho = _quantity(section["areal_density"], "areal_density", "concentration.areal_density",
+                        0.01 * units.UNITS["areal_density"]["lb/ft2"], 4 * units.UNITS["areal_density"]["lb/ft2"],
+                        "lb/ft2")
+        return Concentration(layers=None, areal_density=rho, coverage=coverage)
+    layers = section.get("layers", 1)
+    if isinstance(layers, bool) or not isinstance(layers, int) or not 1 <= layers <= 3:
+        raise CaseError(f"concentration.layers: {layers!r} is out of range; allowed integers 1 to 3 "
+                        "(narrow fractures: one- to three-layer packs)")
+    return Concentration(layers=layers, coverage=coverage)
+
+
+def _rock(value: Any) -> materials.Rock:
+    if isinstance(value, str):
+        value = {"preset": value}
+    section = _mapping(value, "rock")
+    _only(section, "rock", {"preset", "youngs_modulus", "poisson_ratio", "cohesion", "friction_angle",
+                             "tensile_strength"})
+    preset = section.get("preset")
+    if preset is None:
+        if "youngs_modulus" not in section:
+            raise CaseError("rock: name a preset (" + ", ".join(materials.ROCKS) + ") or give youngs_modulus")
+        base = dataclasses.replace(materials.ROCKS["sandstone_2h"], name="custom")
+    elif preset not in materials.ROCKS:
+        raise CaseError(f"rock.preset: {preset!r} is not known; allowed: {', '.join(materials.ROCKS)}")
+    else:
+        base = materials.ROCKS[preset]
+    changes: dict[str, Any] = {}
+    for key, lo, hi, unit in (("youngs_modulus", 0.1e9, 400e9, "GPa"), ("cohesion", 0.0, 1e9, "MPa"),
+                              ("tensile_strength", 0.0, 1e9, "MPa")):
+        if key in section:
+            changes[key] = _quantity(section[key], "pressure", f"rock.{key}", lo, hi, unit)
+    if "poisson_ratio" in section:
+        changes["poisson_ratio"] = _number(section["poisson_ratio"], "rock.poisson_ratio", 0.0, 0.49)
+    if "friction_angle" in section:
+        angle = _quantity(section["friction_angle"], "angle", "rock.friction_angle", 0.0, 1.2217, "deg")
+        changes["friction_angle"] = angle * 180.0 / 3.141592653589793
+    return dataclasses.replace(base, **changes)
+
+
+def _plates(value: Any) -> Plates:
+    section = _mapping(value, "plates")
+    _only(section, "plates", {"length_x", "length_y", "thickness"})
+    kw = {}
+    for key, lo, hi in (("length_x", 1e-3, 0.2), ("length_y", 1e-3, 0.2), ("thickness", 0.5e-3, 0.1)):
+        if key in section:
+            kw[key] = _quantity(section[key], "length", f"plates.{key}", lo, hi, "mm")
+    return Plates(**kw)
+
+
+def _pressures(value: Any) -> tuple[float, ...]:
+    if not isinstance(value, list) or not value:
+        raise CaseError("closure_pressures: must be a non-empty list of pressures with units, e.g. [6.9 MPa, 6000 psi]")
+    out = []
+    for i, item in enumerate(value):
+        p = _quantity(item, "pressure", f"closure_pressures[{i}]", 0.1e6, 200e6, "MPa")
+        if out and p <= out[-1]:
+            raise CaseError(f"closure_pressures[{i}]: {item!r} must be larger than the one before "
+                            "(pressures are applied in ascending order)")
+        out.append(p)
+    return tuple(out)
+
+
+def _dem(value: Any) -> DemControls:
+    section = _mapping(value, "dem")
+    defaults = DemControls()
+    allowed = {f.name for f in dataclasses.fields(DemControls)}
+    _only(section, "dem", allowed)
+    kw: dict[str, Any] = {}
+    if "contact_model" in section:
+        if section["contact_model"] not in ("hertz",):
+            raise CaseError(f"dem.contact_model: {section['contact_model']!r} is not available; allowed: hertz")
+        kw["contact_model"] = section["contact_model"]
+    for key, lo, hi in (("restitution", 0.05, 0.95), ("density_scale", 1.0, 1e4), ("timestep_fraction", 0.01, 0.3),
+                        ("force_tolerance", 1e-4, 0.05), ("kinetic_energy_tolerance", 1e-14, 1e-4)):
+        if key in section:
+            kw[key] = _number(section[key], f"dem.{key}", lo, hi)
+    for key, lo, hi in (("check_interval", 100, 100_000), ("max_steps", 1000, 50_000_000), ("plate_cells", 1, 200),
+                        ("mpi_ranks", 1, 256), ("seed", 0, 2**31 - 1)):
+        if key in section:
+            kw[key] = _integer(section[key], f"dem.{key}", lo, hi)
+    if "servo_velocity" in section:
+        kw["servo_velocity"] = _quantity(section["servo_velocity"], "velocity", "dem.servo_velocity", 1e-5, 10.0, "m/s")
+    if "seating_pressure" in section:
+        kw["seating_pressure"] = _quantity(section["seating_pressure"], "pressure", "dem.seating_pressure",
+                                           1e3, 5e6, "MPa")
+    if "clearance" in section:
+        kw["clearance"] = _quantity(section["clearance"], "length", "dem.clearance", 0.0, 1e-3, "mm")
+    controls = dataclasses.replace(defaults, **kw)
+    if controls.max_steps < controls.check_interval:
+        raise CaseError(f"dem.max_steps: {controls.max_steps} must be at least dem.check_interval "
+                        f"({controls.check_interval})")
+    return controls
+
+
+# --- field checks --------------------------------------------------------------------------------------
+
+def _mapping(value: Any, field_name: str) -> dict[str, Any]:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise CaseError(f"{field_name}: must be a mapping of fields, got {value!r}")
+    return value
+
+
+def _only(section: dict[str, Any], field_name: str, allowed: set[str]) -> None:
+    unknown = set(section) - allowed
+    if unknown:
+        key = sorted(unknown)[0]
+        raise CaseError(f"{field_name}.{key}: unknown field; allowed: {', '.join(sorted(allowed))}")
+
+
+def _quantity(value: Any, dimension: str, field_name: str, lo: float, hi: float, unit: str) -> float:
+    try:
+        si = units.parse(value, dimension, field_name)
+    except units.UnitError as exc:
+        raise CaseError(str(exc)) from None
+    if not lo <= si <= hi:
+        raise CaseError(f"{field_name}: {value!r} is out of range; allowed "
+                        f"{units.format_quantity(lo, unit, dimension)} to {units.format_quantity(hi, unit, dimension)}")
+    return si
+
+
+def _number(value: Any, field_name: str, lo: float, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise CaseError(f"{field_name}: {value!r} is not a number; allowed {lo:g} to {hi:g}")
+    if not lo <= value <= hi:
+        raise CaseError(f"{field_name}: {value!r} is out of range; allowed {lo:g} to {hi:g}")
+    return float(value)
+
+
+def _integer(value: Any, field_name: str, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise CaseError(f"{field_name}: {value!r} is out of range; allowed integers {lo} to {hi}")
+    return value
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value

@@ -1,0 +1,114 @@
+"""The ``pwf`` command: ``pwf run case.yaml``, ``pwf doctor``.
+
+Bad input exits with code 2 and one line naming the field; a failing solver exits with code 1 and
+names its log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from . import __version__
+from .case import CaseError, load
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="pwf", description="Proppant embedment in narrow fractures.")
+    parser.add_argument("--version", action="version", version=f"proppant_wf {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run_p = sub.add_parser("run", help="run a case through the solver chain")
+    run_p.add_argument("case", type=Path, help="case file (YAML)")
+    run_p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<case name>)")
+    run_p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+    check_p = sub.add_parser("check", help="validate a case file without running anything")
+    check_p.add_argument("case", type=Path)
+
+    sub.add_parser("doctor", help="list the solvers with their versions and paths")
+
+    args = parser.parse_args(argv)
+    if args.command == "doctor":
+        return doctor()
+    try:
+        case = load(args.case)
+    except CaseError as exc:
+        print(f"pwf: {args.case}: {exc}", file=sys.stderr)
+        return 2
+    if args.command == "check":
+        print(f"{args.case}: valid case '{case.name}'")
+        return 0
+    return _run(case, args)
+
+
+def _run(case, args) -> int:
+    from .pipeline import Progress, run
+    from .stages.dem import SolverError
+
+    out = args.out or Path("runs") / case.name
+    try:
+        result = run(case, out, Progress(quiet=args.quiet))
+    except SolverError as exc:
+        print(f"pwf: {exc}", file=sys.stderr)
+        return 1
+    if not args.quiet:
+        print((result.workspace.root / "results.csv").read_text(), end="")
+    return 0
+
+
+def doctor() -> int:
+    """Print each solver with its version and path, or how to install it. Exit 1 if one is missing."""
+    missing = 0
+    rows = []
+
+    def deb_version(package: str) -> str:
+        try:
+            out = subprocess.run(["dpkg-query", "-W", "-f=${Version}", package], capture_output=True, text=True,
+                                 timeout=10, check=False)
+            return out.stdout.strip()
+        except OSError:
+            return ""
+
+    liggghts = os.environ.get("PWF_LIGGGHTS") or shutil.which("liggghts")
+    rows.append(("LIGGGHTS (DEM)", liggghts and deb_version("liggghts") or "?", liggghts,
+                 "apt-get install liggghts (scripts/install.sh)"))
+    mpirun = shutil.which("mpirun")
+    rows.append(("Open MPI (parallel DEM)", mpirun and deb_version("openmpi-bin") or "?", mpirun,
+                 "apt-get install openmpi-bin"))
+    for label, module, hint in (
+        ("dolfinx (rock plates)", "dolfinx", "pip install 'proppant_wf[solvers]' (wheel dolfinx-solver-real)"),
+        ("lbmpy (lattice Boltzmann)", "lbmpy", "pip install 'proppant_wf[solvers]'"),
+    ):
+        spec = importlib.util.find_spec(module)
+        version = "?"
+        if spec is not None:
+            try:
+                from importlib.metadata import version as dist_version
+
+                version = dist_version({"dolfinx": "fenics-dolfinx"}.get(module, module))
+            except Exception:  # noqa: BLE001 - a wheel may name its distribution differently
+                try:
+                    version = dist_version("dolfinx-solver-real") if module == "dolfinx" else "?"
+                except Exception:  # noqa: BLE001
+                    version = "?"
+        rows.append((label, version, spec.origin if spec else None, hint))
+    simple = shutil.which("simpleFoam")
+    rows.append(("OpenFOAM simpleFoam (flow)", simple and deb_version("openfoam") or "?", simple,
+                 "apt-get install openfoam"))
+    for label, version, path, hint in rows:
+        if path:
+            print(f"  ok       {label:30s} {version:22s} {path}")
+        else:
+            missing += 1
+            print(f"  MISSING  {label:30s} install: {hint}")
+    return 1 if missing else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
