@@ -56,6 +56,7 @@ class StepSettings:
     servo_velocity: float
     energy_scale: float
     max_chunks: int
+    check_interval: int
 
 
 def liggghts_command() -> list[str]:
@@ -92,6 +93,7 @@ def step_settings(case: Case, radii: np.ndarray, closure_pressure: float) -> Ste
         servo_velocity=velocity,
         energy_scale=force * float(np.mean(2.0 * radii)),
         max_chunks=max(1, dem.max_steps // dem.check_interval),
+        check_interval=dem.check_interval,
     )
 
 
@@ -237,7 +239,8 @@ def parse_step(stage_dir: Path, settings: StepSettings, bottom_z: float) -> dict
         "bottom_z": np.float64(bottom_z),
         "width": np.float64(top_z - bottom_z),
         "held": np.bool_(held_line is not None),
-        "steps": np.int64(last[0]),
+        # LIGGGHTS' step counter continues across restarts: count this step's own
+        "steps": np.int64(last[0] - servo[0, 0] + settings.check_interval),
         "force_error": np.float64(last[4]),
         "kinetic_ratio": np.float64(last[5]),
     }

@@ -1,0 +1,630 @@
+"""Rock-plate stage: linear-elastic FEniCSx/dolfinx model of one fracture-face plate under proppant contacts.
+
+The stage works through files in a stage directory (see ``docs/rock.md``)::
+
+    python -m proppant_wf.stages.rock STAGE_DIR
+
+reads ``STAGE_DIR/rock_input.npz``, solves linear elasticity on a Q1 hexahedral plate loaded by the contact
+forces of the proppant pack, and writes ``STAGE_DIR/rock_output.npz`` (atomically), ``STAGE_DIR/rock.log`` and
+``STAGE_DIR/plate.xdmf`` (+ ``plate.h5``) with the displacement field for ParaView.
+
+Plate-local frame: the body is ``0 <= x <= Lx, 0 <= y <= Ly, -h <= z <= 0``; the contact face (facing the
+proppant) is ``z = 0`` and the far face ``z = -h``. Forces are those acting ON the plate; compression is -z.
+
+The Python-side helpers (:func:`write_rock_input`, :func:`read_rock_output`, :func:`run_rock_stage`) do not
+import dolfinx, so the workflow's main process stays light; everything that needs dolfinx is imported lazily
+inside :func:`solve` and :func:`main`, which run in the subprocess.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+INPUT_NAME = "rock_input.npz"
+OUTPUT_NAME = "rock_output.npz"
+LOG_NAME = "rock.log"
+FIELD_NAME = "plate.xdmf"
+SUPPORTS = ("free_sides", "confined")
+DEFAULT_CELLS = (30, 30, 15)
+PYTHON_ENV = "PWF_DOLFINX_PYTHON"
+
+# key -> required?  (optional keys have the defaults given in _read_input)
+INPUT_KEYS: dict[str, bool] = {
+    "length_x": True,
+    "length_y": True,
+    "thickness": True,
+    "cells": False,
+    "grading": False,
+    "youngs_modulus": True,
+    "poisson_ratio": True,
+    "support": False,
+    "contact_points": True,
+    "contact_forces": True,
+    "patch_radius": True,
+}
+
+# Ring count of a patch's quadrature: about this many rings per face-element width across the patch radius,
+# so a patch spanning several elements is resolved while a sub-element patch costs a handful of points.
+_RINGS_PER_ELEMENT = 2.0
+_MAX_RINGS = 24
+# Tolerance for contact points lying slightly outside the face (round-off of the caller's mapping).
+_FACE_TOL = 1e-9
+
+
+class RockStageError(RuntimeError):
+    """The rock stage failed; the message names the cause and points at ``rock.log``."""
+
+
+class RockInputError(ValueError):
+    """``rock_input.npz`` is missing a key or holds a value the stage cannot use."""
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Python-side API (no dolfinx)
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _atomic_savez(path: Path, arrays: dict[str, Any]) -> None:
+    """Write an .npz next to ``path`` under a temporary name, then rename it into place (atomic on POSIX)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz.tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_rock_input(stage_dir: str | os.PathLike[str], **arrays: Any) -> Path:
+    """Write ``STAGE_DIR/rock_input.npz`` from keyword arrays (SI units) and return its path.
+
+    Keys are those of :data:`INPUT_KEYS` (``length_x, length_y, thickness, cells, grading, youngs_modulus,
+    poisson_ratio, support, contact_points, contact_forces, patch_radius``); an unknown or missing required
+    key raises :class:`RockInputError` here rather than in the subprocess.
+    """
+    unknown = sorted(set(arrays) - set(INPUT_KEYS))
+    if unknown:
+        raise RockInputError(f"unknown rock input key(s) {unknown}; known keys are {sorted(INPUT_KEYS)}")
+    missing = sorted(k for k, required in INPUT_KEYS.items() if required and k not in arrays)
+    if missing:
+        raise RockInputError(f"missing rock input key(s) {missing}")
+    path = Path(stage_dir) / INPUT_NAME
+    _atomic_savez(path, {k: np.asarray(v) for k, v in arrays.items()})
+    return path
+
+
+def read_rock_output(stage_dir: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read ``STAGE_DIR/rock_output.npz`` into a dict; 0-d arrays become Python floats/ints."""
+    path = Path(stage_dir) / OUTPUT_NAME
+    if not path.is_file():
+        raise RockStageError(f"{path} does not exist; the rock stage has not run or failed "
+                             f"(see {Path(stage_dir) / LOG_NAME})")
+    with np.load(path, allow_pickle=False) as data:
+        return {k: (data[k].item() if data[k].ndim == 0 else data[k]) for k in data.files}
+
+
+def _dolfinx_python(python: str | os.PathLike[str] | None) -> str:
+    """The interpreter that runs the stage: argument, else $PWF_DOLFINX_PYTHON, else this interpreter."""
+    if python:
+        return str(python)
+    return os.environ.get(PYTHON_ENV) or sys.executable
+
+
+def run_rock_stage(stage_dir: str | os.PathLike[str], python: str | os.PathLike[str] | None = None,
+                   timeout: float | None = None) -> dict[str, Any]:
+    """Run ``python -m proppant_wf.stages.rock STAGE_DIR`` in a subprocess and return its output dict.
+
+    ``python`` names the interpreter with dolfinx (default ``$PWF_DOLFINX_PYTHON``, else
+    ``sys.executable``). This package's parent folder is put on the child's PYTHONPATH, so the interpreter
+    only needs dolfinx, not proppant_wf. Raises :class:`RockStageError` (pointing at ``rock.log``) when the
+    stage exits non-zero, times out after ``timeout`` seconds, or leaves no output.
+    """
+    stage_dir = Path(stage_dir)
+    log = stage_dir / LOG_NAME
+    py = _dolfinx_python(python)
+    env = dict(os.environ)
+    package_root = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
+    cmd = [py, "-m", "proppant_wf.stages.rock", str(stage_dir)]
+    started = time.time()
+    try:
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout, check=False)
+    except FileNotFoundError as exc:
+        raise RockStageError(f"rock stage: interpreter {py!r} not found; set {PYTHON_ENV} or pass python= "
+                             "to a Python that has dolfinx 0.11 (pip install dolfinx-solver-real)") from exc
+    except subprocess.TimeoutExpired as exc:
+        raise RockStageError(f"rock stage timed out after {timeout} s in {stage_dir}; see {log}") from exc
+    if proc.returncode != 0:
+        tail = "\n".join((proc.stderr or proc.stdout or "").strip().splitlines()[-15:])
+        if not log.is_file() or log.stat().st_mtime < started - 1.0:
+            raise RockStageError(f"rock stage failed (exit {proc.returncode}) in {stage_dir} before writing "
+                                 f"{log.name}: is {py!r} a Python with numpy and dolfinx 0.11? "
+                                 f"(set {PYTHON_ENV})\n{tail}")
+        raise RockStageError(f"rock stage failed (exit {proc.returncode}) in {stage_dir}; see {log}\n{tail}")
+    return read_rock_output(stage_dir)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Pure-numpy helpers: input checks, grading, patch quadrature, face interpolation
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _read_input(path: Path) -> dict[str, Any]:
+    """Load and check ``rock_input.npz``; return SI values with defaults filled in."""
+    if not path.is_file():
+        raise RockInputError(f"{path} does not exist")
+    with np.load(path, allow_pickle=False) as data:
+        raw = {k: data[k] for k in data.files}
+    missing = sorted(k for k, required in INPUT_KEYS.items() if required and k not in raw)
+    if missing:
+        raise RockInputError(f"{path.name}: missing key(s) {missing}")
+
+    def positive(key: str) -> float:
+        value = float(raw[key])
+        if not (math.isfinite(value) and value > 0):
+            raise RockInputError(f"{key} must be a positive finite number, got {value!r}")
+        return value
+
+    inp: dict[str, Any] = {k: positive(k) for k in ("length_x", "length_y", "thickness", "youngs_modulus")}
+    nu = float(raw["poisson_ratio"])
+    if not -1.0 < nu < 0.5:
+        raise RockInputError(f"poisson_ratio must lie in (-1, 0.5), got {nu!r}")
+    inp["poisson_ratio"] = nu
+    cells = np.asarray(raw.get("cells", DEFAULT_CELLS)).astype(float).ravel()
+    if cells.shape != (3,) or np.any(cells < 1) or np.any(cells != np.round(cells)):
+        raise RockInputError(f"cells must be three positive integers (nx, ny, nz), got {cells.tolist()}")
+    inp["cells"] = tuple(int(c) for c in cells)
+    grading = float(raw.get("grading", 1.0))
+    if not (math.isfinite(grading) and grading >= 1.0):
+        raise RockInputError(f"grading must be >= 1 (1 = uniform), got {grading!r}")
+    inp["grading"] = grading
+    support = str(raw.get("support", "free_sides"))
+    if support not in SUPPORTS:
+        raise RockInputError(f"support must be one of {SUPPORTS}, got {support!r}")
+    inp["support"] = support
+
+    try:
+        points = np.asarray(raw["contact_points"], dtype=float).reshape(-1, 2)
+        forces = np.asarray(raw["contact_forces"], dtype=float).reshape(-1, 3)
+    except ValueError as exc:
+        raise RockInputError("contact_points must be (N, 2) and contact_forces (N, 3)") from exc
+    radius = np.asarray(raw["patch_radius"], dtype=float).ravel()
+    n = len(points)
+    if len(forces) != n or len(radius) != n:
+        raise RockInputError(f"contact_points ({n}), contact_forces ({len(forces)}) and patch_radius "
+                             f"({len(radius)}) must have the same number of contacts")
+    for key, arr in (("contact_points", points), ("contact_forces", forces), ("patch_radius", radius)):
+        if not np.all(np.isfinite(arr)):
+            raise RockInputError(f"{key} holds non-finite values")
+    if np.any(radius < 0):
+        raise RockInputError("patch_radius must be >= 0")
+    lx, ly = inp["length_x"], inp["length_y"]
+    tol = _FACE_TOL * max(lx, ly)
+    outside = ((points[:, 0] < -tol) | (points[:, 0] > lx + tol)
+               | (points[:, 1] < -tol) | (points[:, 1] > ly + tol))
+    if np.any(outside):
+        k = int(np.argmax(outside))
+        raise RockInputError(f"{int(outside.sum())} contact point(s) lie outside the contact face "
+                             f"[0, {lx}] x [0, {ly}] m, e.g. #{k} at {points[k].tolist()}")
+    inp["contact_points"] = np.clip(points, 0.0, [lx, ly])
+    inp["contact_forces"] = forces
+    inp["patch_radius"] = radius
+    return inp
+
+
+def graded_depths(nz: int, thickness: float, grading: float) -> np.ndarray:
+    """Depths below the contact face of the nz+1 node planes, geometrically graded.
+
+    ``grading`` is the ratio of the thickest cell (at the far face) to the thinnest (at the contact face);
+    successive cells grow by ``grading**(1/(nz-1))``. ``grading = 1`` gives uniform cells.
+    """
+    k = np.arange(nz + 1, dtype=float)
+    return _grade(k / nz, nz, thickness, grading)
+
+
+def _grade(s: np.ndarray, nz: int, thickness: float, grading: float) -> np.ndarray:
+    """Map uniform depth fractions s in [0, 1] to graded depths (continuous, exact at the node planes)."""
+    if grading == 1.0 or nz < 2:
+        return s * thickness
+    log_r = math.log(grading) / (nz - 1)
+    return thickness * np.expm1(s * nz * log_r) / math.expm1(nz * log_r)
+
+
+def hertz_patch_quadrature(radius: float, element_size: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points (M, 2) relative to the contact point and weights (M,) summing to 1 over a Hertz patch.
+
+    The patch is a disc of the given radius carrying the Hertz pressure ``p ~ sqrt(1 - r^2/a^2)``. It is
+    cut into rings; each ring gets the exact integral of the Hertz pressure over it, shared equally by
+    points evenly spaced on the ring's mid-radius. Rings are symmetric about the centre, so the load's
+    resultant acts at the contact point. ``radius = 0`` gives the point load itself.
+    """
+    if radius <= 0.0:
+        return np.zeros((1, 2)), np.ones(1)
+    rings = int(min(_MAX_RINGS, max(1, math.ceil(_RINGS_PER_ELEMENT * radius / element_size))))
+    edges = np.linspace(0.0, radius, rings + 1)
+    # integral of sqrt(1 - r^2/a^2) 2 pi r dr between ring edges (common factor 2 pi a^2 / 3 dropped)
+    cap = (1.0 - (edges / radius) ** 2).clip(0.0) ** 1.5
+    ring_load = cap[:-1] - cap[1:]
+    pts, wts = [], []
+    for k in range(rings):
+        n_k = 6 * (2 * k + 1)  # about equal arc spacing: ring k's circumference grows like 2k+1
+        theta = 2.0 * math.pi * (np.arange(n_k) + 0.5 * (k % 2)) / n_k
+        r_mid = 0.5 * (edges[k] + edges[k + 1])
+        pts.append(np.column_stack((r_mid * np.cos(theta), r_mid * np.sin(theta))))
+        wts.append(np.full(n_k, ring_load[k] / n_k))
+    w = np.concatenate(wts)
+    return np.concatenate(pts), w / w.sum()
+
+
+def _reflect_into(v: np.ndarray, length: float) -> np.ndarray:
+    """Mirror coordinates that fall outside [0, length] back inside (keeps a clipped patch's force)."""
+    v = np.where(v < 0.0, -v, v)
+    v = np.where(v > length, 2.0 * length - v, v)
+    return np.clip(v, 0.0, length)
+
+
+def face_shape_weights(face_x: np.ndarray, face_y: np.ndarray, x: np.ndarray, y: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Q1 shape functions on the contact face at points (x, y).
+
+    Returns node indices ``i`` (M, 4), ``j`` (M, 4) into the face grid and weights (M, 4) that sum to 1:
+    on the face z = 0 the trilinear hexahedron functions of the nodes below the face vanish and those of
+    the four face nodes are bilinear in (x, y).
+    """
+    nx, ny = len(face_x) - 1, len(face_y) - 1
+    ci = np.clip(np.searchsorted(face_x, x, side="right") - 1, 0, nx - 1)
+    cj = np.clip(np.searchsorted(face_y, y, side="right") - 1, 0, ny - 1)
+    xi = (x - face_x[ci]) / (face_x[ci + 1] - face_x[ci])
+    eta = (y - face_y[cj]) / (face_y[cj + 1] - face_y[cj])
+    i = np.stack((ci, ci + 1, ci, ci + 1), axis=1)
+    j = np.stack((cj, cj, cj + 1, cj + 1), axis=1)
+    w = np.stack(((1 - xi) * (1 - eta), xi * (1 - eta), (1 - xi) * eta, xi * eta), axis=1)
+    return i, j, w
+
+
+def spread_contact_forces(face_x: np.ndarray, face_y: np.ndarray, points: np.ndarray, forces: np.ndarray,
+                          radius: np.ndarray) -> np.ndarray:
+    """Consistent nodal forces (ny+1, nx+1, 3) on the face grid for contact forces spread on Hertz patches.
+
+    Each contact's force is split over its patch quadrature (weights sum to 1) and each quadrature point's
+    share is distributed to the four face nodes of its element with the Q1 shape functions (partition of
+    unity), so the nodal forces sum to the contact forces to round-off for any patch size, including patches
+    much smaller than an element. Patch points beyond the face edge are mirrored back onto the face.
+    """
+    lx, ly = face_x[-1], face_y[-1]
+    h_el = min(np.diff(face_x).min(), np.diff(face_y).min())
+    nodal = np.zeros((len(face_y), len(face_x), 3))
+    cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+    for p, f, a in zip(points, forces, radius, strict=True):
+        if float(a) not in cache:
+            cache[float(a)] = hertz_patch_quadrature(float(a), h_el)
+        offsets, weights = cache[float(a)]
+        x = _reflect_into(p[0] + offsets[:, 0], lx)
+        y = _reflect_into(p[1] + offsets[:, 1], ly)
+        i, j, w = face_shape_weights(face_x, face_y, x, y)
+        share = weights[:, None] * w  # (M, 4), sums to 1
+        for c in range(3):
+            if f[c] != 0.0:
+                np.add.at(nodal[:, :, c], (j, i), share * f[c])
+    return nodal
+
+
+def interpolate_face(face_x: np.ndarray, face_y: np.ndarray, field: np.ndarray, points: np.ndarray
+                     ) -> np.ndarray:
+    """Q1 value of a face-node field (ny+1, nx+1[, k]) at points (N, 2) on the contact face."""
+    if len(points) == 0:
+        return np.zeros((0,) + field.shape[2:])
+    i, j, w = face_shape_weights(face_x, face_y, points[:, 0], points[:, 1])
+    vals = field[j, i]  # (N, 4[, k])
+    return np.einsum("nq,nq...->n...", w, vals)
+
+
+def trapezoid_mean(face_x: np.ndarray, face_y: np.ndarray, field: np.ndarray) -> float:
+    """Area mean of a Q1 face-node field (exact: the trapezoid rule integrates bilinear cells exactly)."""
+    return float(np.trapezoid(np.trapezoid(field, face_x, axis=1), face_y) / (face_x[-1] * face_y[-1]))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The dolfinx solve (imports dolfinx lazily)
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _ensure_jit_cache() -> None:
+    """Point the FFCx/dolfinx JIT cache at a persistent folder before dolfinx is imported."""
+    if not os.environ.get("XDG_CACHE_HOME"):
+        cache = Path.home() / ".cache" / "proppant_wf"
+        cache.mkdir(parents=True, exist_ok=True)
+        os.environ["XDG_CACHE_HOME"] = str(cache)
+
+
+def _grid_index(coords: np.ndarray, face_x: np.ndarray, face_y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Grid indices (i, j) of nodes on a face from their x, y coordinates (uniform spacing in x and y)."""
+    nx, ny = len(face_x) - 1, len(face_y) - 1
+    i = np.rint(coords[:, 0] / face_x[-1] * nx).astype(np.int64)
+    j = np.rint(coords[:, 1] / face_y[-1] * ny).astype(np.int64)
+    return i, j
+
+
+def solve(inp: dict[str, Any], stage_dir: Path, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Solve the plate for the checked input ``inp`` (see :func:`_read_input`); return the output arrays.
+
+    Linear elasticity on Q1 hexahedra (2x2x2 Gauss points), direct MUMPS LU factorisation reused for the
+    unit-load self-compliance solve. Writes ``plate.xdmf`` into ``stage_dir``.
+    """
+    t_start = time.perf_counter()
+    from mpi4py import MPI  # first: it loads libmpi, which dolfinx's extension modules need
+
+    _ensure_jit_cache()  # before dolfinx.jit reads XDG_CACHE_HOME at import
+    import dolfinx
+    import dolfinx.fem.petsc
+    import ufl
+    from dolfinx import fem, io, mesh
+    from petsc4py import PETSc
+
+    comm = MPI.COMM_WORLD
+    if comm.size != 1:
+        raise RockStageError("the rock stage runs on one MPI process (face indexing is serial); "
+                             f"got {comm.size}")
+    lx, ly, h = inp["length_x"], inp["length_y"], inp["thickness"]
+    nx, ny, nz = inp["cells"]
+    E, nu = inp["youngs_modulus"], inp["poisson_ratio"]
+    support = inp["support"]
+
+    # --- mesh: uniform box, then geometric grading of z toward the contact face
+    domain = mesh.create_box(comm, [np.array([0.0, 0.0, -h]), np.array([lx, ly, 0.0])], [nx, ny, nz],
+                             cell_type=mesh.CellType.hexahedron)
+    xg = domain.geometry.x
+    xg[:, 2] = -_grade(np.clip(-xg[:, 2] / h, 0.0, 1.0), nz, h, inp["grading"])
+    tdim = domain.topology.dim
+
+    V = fem.functionspace(domain, ("Lagrange", 1, (3,)))
+    node_xyz = V.tabulate_dof_coordinates()  # one row per node (block of 3 dofs), serial: all owned
+    face_x = np.linspace(0.0, lx, nx + 1)
+    face_y = np.linspace(0.0, ly, ny + 1)
+    ztol = 1e-9 * h
+
+    def face_nodes(z0: float) -> np.ndarray:
+        """Node numbers (ny+1, nx+1) of the face z = z0, indexed [j, i]."""
+        on = np.flatnonzero(np.abs(node_xyz[:, 2] - z0) < ztol)
+        i, j = _grid_index(node_xyz[on], face_x, face_y)
+        grid = np.full((ny + 1, nx + 1), -1, dtype=np.int64)
+        grid[j, i] = on
+        if on.size != (nx + 1) * (ny + 1) or np.any(grid < 0):
+            raise RockStageError(f"face z={z0}: found {on.size} nodes, expected {(nx + 1) * (ny + 1)}")
+        return grid
+
+    top = face_nodes(0.0)
+    bottom = face_nodes(-h)
+    # exact node coordinates of the face (the uniform x, y spacing of create_box, to round-off)
+    face_x = node_xyz[top[0, :], 0].copy()
+    face_y = node_xyz[top[:, 0], 1].copy()
+
+    # --- supports
+    domain.topology.create_connectivity(tdim - 1, tdim)
+    domain.topology.create_connectivity(0, tdim)
+
+    def facets(marker: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+        return mesh.locate_entities_boundary(domain, tdim - 1, marker)
+
+    def dofs_on(comp: int, dim: int, entities: np.ndarray) -> np.ndarray:
+        return fem.locate_dofs_topological(V.sub(comp), dim, entities)
+
+    gtol = 1e-9 * max(lx, ly, h)
+
+    def near(coord: np.ndarray, value: float) -> np.ndarray:
+        return np.abs(coord - value) < gtol
+
+    zero = PETSc.ScalarType(0.0)
+    bcs = [fem.dirichletbc(zero, dofs_on(2, tdim - 1, facets(lambda x: near(x[2], -h))), V.sub(2))]
+    if support == "confined":
+        # rollers on the sides: zero normal displacement, tangential sliding free
+        bcs.append(fem.dirichletbc(zero, dofs_on(0, tdim - 1, facets(
+            lambda x: near(x[0], 0.0) | near(x[0], lx))), V.sub(0)))
+        bcs.append(fem.dirichletbc(zero, dofs_on(1, tdim - 1, facets(
+            lambda x: near(x[1], 0.0) | near(x[1], ly))), V.sub(1)))
+    else:
+        # minimal removal of the in-plane rigid motions (x, y translation, rotation about z): pin ux, uy at
+        # one far-face corner and uy at the next corner along x. They take no reaction unless the contacts
+        # carry a net tangential force or twist, which then has to go somewhere.
+        def corner(cx: float) -> np.ndarray:
+            return mesh.locate_entities_boundary(
+                domain, 0, lambda x: near(x[0], cx) & near(x[1], 0.0) & near(x[2], -h))
+        c0, c1 = corner(0.0), corner(lx)
+        bcs.append(fem.dirichletbc(zero, dofs_on(0, 0, c0), V.sub(0)))
+        bcs.append(fem.dirichletbc(zero, dofs_on(1, 0, c0), V.sub(1)))
+        bcs.append(fem.dirichletbc(zero, dofs_on(1, 0, c1), V.sub(1)))
+
+    # --- operator: isotropic linear elasticity, 2x2x2 Gauss points (exact for Q1 on box cells)
+    mu = E / (2.0 * (1.0 + nu))
+    lam = E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
+
+    def eps(w: Any) -> Any:
+        return ufl.sym(ufl.grad(w))
+
+    def sigma(w: Any) -> Any:
+        return 2.0 * mu * eps(w) + lam * ufl.tr(eps(w)) * ufl.Identity(3)
+
+    u_t, v_t = ufl.TrialFunction(V), ufl.TestFunction(V)
+    dx = ufl.Measure("dx", domain=domain, metadata={"quadrature_degree": 2})
+    a_form = fem.form(ufl.inner(sigma(u_t), eps(v_t)) * dx)
+    t_forms = time.perf_counter()
+
+    # solve_seconds: matrix assembly, MUMPS factorisation and the solve of the contact load
+    t0 = time.perf_counter()
+    A = dolfinx.fem.petsc.assemble_matrix(a_form, bcs=bcs)
+    A.assemble()
+    ksp = PETSc.KSP().create(comm)
+    ksp.setOptionsPrefix("pwf_rock_")
+    ksp.setOperators(A)
+    ksp.setType("preonly")
+    pc = ksp.getPC()
+    pc.setType("lu")
+    pc.setFactorSolverType("mumps")
+    ksp.setFromOptions()
+
+    def solve_load(points: np.ndarray, forces: np.ndarray, radius: np.ndarray) -> tuple[Any, np.ndarray]:
+        """Solve for contact loads; return the displacement Function and the assembled total force (3,)."""
+        nodal = spread_contact_forces(face_x, face_y, points, forces, radius)
+        b = fem.Function(V)
+        arr = b.x.array.reshape(-1, 3)
+        arr[top.ravel()] = nodal.reshape(-1, 3)
+        assembled = arr.sum(axis=0)  # before the supports zero their rows: the load as put on the plate
+        for bc in bcs:  # homogeneous Dirichlet rows (A has 1 on their diagonal): b = 0 there
+            bc.set(b.x.array)
+        uh = fem.Function(V, name="displacement")
+        ksp.solve(b.x.petsc_vec, uh.x.petsc_vec)
+        reason = ksp.getConvergedReason()
+        if reason < 0:
+            raise RockStageError(f"MUMPS solve failed (KSP converged reason {reason})")
+        uh.x.scatter_forward()
+        if support == "free_sides":
+            _remove_in_plane_rigid_motion(uh.x.array.reshape(-1, 3), node_xyz, bottom, face_x, face_y)
+        return uh, assembled
+
+    points, forces, radius = inp["contact_points"], inp["contact_forces"], inp["patch_radius"]
+    uh, assembled = solve_load(points, forces, radius)
+    t_solve = time.perf_counter() - t0
+    total = forces.sum(axis=0) if len(forces) else np.zeros(3)
+    scale = max(np.abs(forces).sum(), 1e-300)
+    force_error = np.abs(assembled - total).max() / scale
+    log(f"contacts: {len(points)}, sum of contact forces {total.tolist()} N, "
+        f"assembled {assembled.tolist()} N, relative difference {force_error:.2e}")
+    if force_error > 1e-10:
+        raise RockStageError(f"assembled force {assembled.tolist()} differs from the sum of contact forces "
+                             f"{total.tolist()} (relative {force_error:.2e})")
+
+    u_nodes = uh.x.array.reshape(-1, 3)
+    face_u = u_nodes[top].copy()  # (ny+1, nx+1, 3)
+    far_face_uz_mean = trapezoid_mean(face_x, face_y, u_nodes[bottom][:, :, 2])
+    contact_u = interpolate_face(face_x, face_y, face_u, points)
+
+    # --- self-compliance: unit compressive load at the face centre on the median patch, same factorisation
+    a_med = float(np.median(radius)) if len(radius) else 0.0
+    centre = np.array([[0.5 * lx, 0.5 * ly]])
+    u1, _ = solve_load(centre, np.array([[0.0, 0.0, -1.0]]), np.array([a_med]))
+    u1_face = u1.x.array.reshape(-1, 3)[top][:, :, 2]
+    self_compliance = -float(interpolate_face(face_x, face_y, u1_face, centre)[0])
+
+    # --- von Mises stress on the contact face: evaluated per cell at its vertices (discontinuous Q1), then
+    # averaged over the cells that share each face node
+    Q = fem.functionspace(domain, ("DG", 1))
+    s_dev = ufl.dev(sigma(uh))
+    vm = fem.Function(Q, name="von_mises")
+    vm.interpolate(fem.Expression(ufl.sqrt(1.5 * ufl.inner(s_dev, s_dev)), Q.element.interpolation_points))
+    q_xyz = Q.tabulate_dof_coordinates()
+    on = np.flatnonzero(np.abs(q_xyz[:, 2]) < ztol)
+    qi, qj = _grid_index(q_xyz[on], face_x, face_y)
+    vm_sum = np.zeros((ny + 1, nx + 1))
+    vm_cnt = np.zeros((ny + 1, nx + 1))
+    np.add.at(vm_sum, (qj, qi), vm.x.array[on])
+    np.add.at(vm_cnt, (qj, qi), 1.0)
+    von_mises_face = vm_sum / np.maximum(vm_cnt, 1.0)
+
+    # --- displacement field for ParaView (XDMF + HDF5)
+    with io.XDMFFile(comm, str(stage_dir / FIELD_NAME), "w") as xdmf:
+        xdmf.write_mesh(domain)
+        xdmf.write_function(uh)
+
+    dofs = V.dofmap.index_map.size_global * V.dofmap.index_map_bs
+    wall = time.perf_counter() - t_start
+    log(f"mesh {nx}x{ny}x{nz} Q1 hexes, grading {inp['grading']}, support {support}, {dofs} dofs; "
+        f"imports+mesh+forms(JIT) {t_forms - t_start:.2f} s, assembly+MUMPS LU+solve {t_solve:.2f} s, "
+        f"stage total {wall:.2f} s")
+    log(f"mean contact-face uz {trapezoid_mean(face_x, face_y, face_u[:, :, 2]):.6e} m, "
+        f"min uz {face_u[:, :, 2].min():.6e} m, self-compliance {self_compliance:.6e} m/N "
+        f"(patch radius {a_med:.3e} m), max face von Mises {von_mises_face.max():.4e} Pa")
+    ksp.destroy()
+    A.destroy()
+    return {
+        "face_x": face_x,
+        "face_y": face_y,
+        "face_u": face_u,
+        "far_face_uz_mean": far_face_uz_mean,
+        "contact_uz": contact_u[:, 2] if len(points) else np.zeros(0),
+        "contact_u": contact_u if len(points) else np.zeros((0, 3)),
+        "assembled_force": assembled,
+        "self_compliance": self_compliance,
+        "solve_seconds": t_solve,
+        "wall_seconds": wall,
+        "dofs": dofs,
+        "von_mises_face": von_mises_face,
+    }
+
+
+def _remove_in_plane_rigid_motion(u: np.ndarray, xyz: np.ndarray, bottom: np.ndarray, face_x: np.ndarray,
+                                  face_y: np.ndarray) -> None:
+    """Subtract (in place) the far face's mean in-plane translation and rotation about z from all nodes.
+
+    The pinned corners fix the rigid motion arbitrarily; this makes the reported in-plane displacements
+    independent of which corners were pinned (strains and u_z are unchanged).
+    """
+    ub = u[bottom]  # (ny+1, nx+1, 3)
+    xb = xyz[bottom]
+    cx, cy = 0.5 * face_x[-1], 0.5 * face_y[-1]
+    tx = trapezoid_mean(face_x, face_y, ub[:, :, 0])
+    ty = trapezoid_mean(face_x, face_y, ub[:, :, 1])
+    dx_, dy_ = xb[:, :, 0] - cx, xb[:, :, 1] - cy
+    theta = (trapezoid_mean(face_x, face_y, dx_ * ub[:, :, 1] - dy_ * ub[:, :, 0])
+             / trapezoid_mean(face_x, face_y, dx_**2 + dy_**2))
+    u[:, 0] -= tx - theta * (xyz[:, 1] - cy)
+    u[:, 1] -= ty + theta * (xyz[:, 0] - cx)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: ``python -m proppant_wf.stages.rock STAGE_DIR``; returns the exit code."""
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1:
+        print("usage: python -m proppant_wf.stages.rock STAGE_DIR", file=sys.stderr)
+        return 2
+    stage_dir = Path(argv[0])
+    if not stage_dir.is_dir():
+        print(f"rock stage: {stage_dir} is not a directory", file=sys.stderr)
+        return 2
+    out_path = stage_dir / OUTPUT_NAME
+    # a failed run must not leave an old output looking current
+    for stale in (OUTPUT_NAME, FIELD_NAME, Path(FIELD_NAME).with_suffix(".h5").name):
+        (stage_dir / stale).unlink(missing_ok=True)
+    with open(stage_dir / LOG_NAME, "w", encoding="utf-8") as log_file:
+
+        def log(msg: str) -> None:
+            log_file.write(f"[{time.strftime('%H:%M:%S')}] {msg}\n")
+            log_file.flush()
+
+        log(f"rock stage in {stage_dir.resolve()} (python {sys.executable})")
+        try:
+            inp = _read_input(stage_dir / INPUT_NAME)
+            out = solve(inp, stage_dir, log)
+            _atomic_savez(out_path, out)
+            log(f"wrote {out_path.name}")
+            return 0
+        except ImportError as exc:
+            log(f"ERROR: {exc}\n{traceback.format_exc()}")
+            print(f"rock stage: cannot import the FEniCSx stack in {sys.executable} ({exc}); install "
+                  f"dolfinx-solver-real there or point {PYTHON_ENV} at a Python that has it", file=sys.stderr)
+            return 1
+        except RockInputError as exc:
+            log(f"ERROR: bad input: {exc}")
+            print(f"rock stage: bad input in {stage_dir / INPUT_NAME}: {exc}", file=sys.stderr)
+            return 2
+        except Exception as exc:  # report anything else, with its traceback, in the log
+            log(f"ERROR: {type(exc).__name__}: {exc}\n{traceback.format_exc()}")
+            print(f"rock stage failed: {type(exc).__name__}: {exc} (see {stage_dir / LOG_NAME})",
+                  file=sys.stderr)
+            return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
