@@ -63,8 +63,11 @@ def _run(case, args) -> int:
 
 
 def doctor() -> int:
-    """Print each solver with its version and path, or how to install it. Exit 1 if one is missing."""
-    missing = 0
+    """Print each solver with its version and path, or how to install it.
+
+    Exit 1 when a solver that ``pwf run`` needs is missing.
+    """
+    missing_required = False
     rows = []
 
     def deb_version(package: str) -> str:
@@ -105,9 +108,9 @@ def doctor() -> int:
         if path:
             print(f"  ok       {label:30s} {version:22s} {path}")
         else:
-            missing += 1
+            missing_required |= label.startswith("LIGGGHTS")
             print(f"  MISSING  {label:30s} install: {hint}")
-    return 1 if missing else 0
+    return 1 if missing_required else 0
 
 
 if __name__ == "__main__":
