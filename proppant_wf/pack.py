@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .case import Case
 
@@ -121,6 +120,8 @@ def _relax(points: np.ndarray, r: np.ndarray, box: tuple[float, float],
     tree_box = period.copy()
     if dim == 3:
         tree_box[2] = 10.0 * (z_range[1] - z_range[0]) + 1.0
+    from scipy.spatial import cKDTree  # imported here: a cached rerun never builds a pack
+
     tol = 1e-6 * r.min()
     cutoff = 2.0 * r.max()
     for _ in range(max_sweeps):
@@ -154,6 +155,8 @@ def _relax(points: np.ndarray, r: np.ndarray, box: tuple[float, float],
 
 
 def _max_overlap(centers: np.ndarray, r: np.ndarray, lx: float, ly: float, periodic_z: bool) -> float:
+    from scipy.spatial import cKDTree
+
     zspan = np.ptp(centers[:, 2]) + 4 * r.max() + 1.0
     tree = cKDTree(np.column_stack([centers[:, 0] % lx, centers[:, 1] % ly, centers[:, 2]]),
                    boxsize=[lx, ly, 10 * zspan])

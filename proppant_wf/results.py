@@ -18,11 +18,12 @@ import yaml
 
 from . import __version__, units
 from .units import exact
-from .workspace import atomic_write_text
+from .workspace import atomic_write_text, data_hash
 
 if TYPE_CHECKING:
     from .pipeline import RunResult
 
+RESULT_FILES = ("results.csv", "results.h5", "width.png")
 CSV_COLUMNS = (
     "closure_pressure_MPa", "closure_pressure_psi", "width_mm", "width_in", "initial_width_mm",
     "width_reduction", "quasi_static", "plate_force_N", "top_plate_contacts", "dem_steps",
@@ -67,11 +68,17 @@ def rows(result: RunResult) -> list[dict[str, object]]:
 def write(result: RunResult) -> None:
     """Write all result files into the run directory (each atomically)."""
     root = result.workspace.root
+    # the result files depend only on the stages' outputs: skip the rewrite when none changed
+    key = data_hash({r.name: r.outputs for r in [result.pack, result.seating, *result.steps]})
+    stamp = root / "results.key"
+    if stamp.exists() and stamp.read_text() == key and all((root / f).exists() for f in RESULT_FILES):
+        return
     table = rows(result)
     _write_csv(root / "results.csv", table)
     _write_h5(root / "results.h5", result, table)
     _plot_width(root / "width.png", table, result.case.name)
     _write_vtk(root / "vtk", result)
+    atomic_write_text(stamp, key)
 
 
 def _write_csv(path: Path, table: list[dict[str, object]]) -> None:
