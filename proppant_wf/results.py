@@ -147,8 +147,9 @@ def _write_vtk(folder: Path, result: RunResult) -> None:
         with np.load(record.path("dem.npz")) as d:
             pos, radius, force = d["position"], d["radius"], d["force"]
             top_z, bottom_z = float(d["top_z"]), float(d["bottom_z"])
-        atomic_write_text(folder / f"grains_{tag}.vtk", vtk_points(pos, {"radius": radius, "id": np.arange(1, len(radius) + 1)},
-                                                                   {"force": force}))
+        ids = np.arange(1, len(radius) + 1)
+        grains = vtk_points(pos, {"radius": radius, "id": ids}, {"force": force})
+        atomic_write_text(folder / f"grains_{tag}.vtk", grains)
         atomic_write_text(folder / f"plates_{tag}.vtk", vtk_plates(case.plates.length_x, case.plates.length_y,
                                                                    bottom_z, top_z, case.plates.thickness))
 

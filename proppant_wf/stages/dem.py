@@ -104,7 +104,8 @@ def write_grains(path: Path, pack: Pack, density: float) -> None:
     z_lo, z_hi = box_z(pack)
     lines = [
         "proppant_wf grains", "", f"{pack.count} atoms", "2 atom types", "",
-        f"0 {exact(pack.length_x)} xlo xhi", f"0 {exact(pack.length_y)} ylo yhi", f"{exact(z_lo)} {exact(z_hi)} zlo zhi", "",
+        f"0 {exact(pack.length_x)} xlo xhi", f"0 {exact(pack.length_y)} ylo yhi",
+        f"{exact(z_lo)} {exact(z_hi)} zlo zhi", "",
         "Atoms", "",
     ]
     for k, ((x, y, z), r) in enumerate(zip(pack.centers, pack.radii, strict=True), start=1):
