@@ -1,0 +1,1 @@
+"""Sweeps and batch execution: expansion into cases, executors (local pool, Slurm, PBS), collection."""
