@@ -6,6 +6,7 @@
 #   PWF_PYTHON=/path/to/python3.12   use this interpreter for the virtual environment
 #   PWF_VENV=/path/to/venv           put the virtual environment there (default: ./.venv)
 #   PWF_EXTRAS=solvers,test          extras to install (default: solvers)
+#   PWF_APT_EXTRA="pkg ..."          more Debian packages (the tests add a single-node Slurm)
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="${PWF_VENV:-$here/.venv}"
@@ -14,7 +15,7 @@ extras="${PWF_EXTRAS:-solvers}"
 say() { printf '[install] %s\n' "$*" >&2; }
 
 # --- system packages --------------------------------------------------------------------------
-apt_packages=(liggghts openmpi-bin gcc g++ make)
+apt_packages=(liggghts openmpi-bin gcc g++ make ${PWF_APT_EXTRA:-})
 missing=()
 for p in "${apt_packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -4,7 +4,8 @@
 # Extra arguments go to pytest.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-PWF_EXTRAS="solvers,test" bash "$here/scripts/install.sh"
+# the sweep tests start a real single-node Slurm cluster (scripts/slurm_cluster.sh)
+PWF_EXTRAS="solvers,test" PWF_APT_EXTRA="slurmctld slurmd slurm-client munge" bash "$here/scripts/install.sh"
 venv="${PWF_VENV:-$here/.venv}"
 cd "$here"
 "$venv/bin/ruff" check proppant_wf tests bench

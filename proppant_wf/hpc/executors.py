@@ -12,16 +12,22 @@ import csv
 import io
 import json
 import os
+import re
+import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import jinja2
 import yaml
 
+from ..case import CaseError
 from ..workspace import atomic_write_text
 from .sweep import Sweep
 from .task import run_task
+
+TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
 
 
 @dataclass(frozen=True)
@@ -100,3 +106,81 @@ def write_table(rows: list[dict[str, object]], path: Path) -> None:
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_text(path, buf.getvalue())
+
+
+_SLURM_FIELDS = {
+    "partition": re.compile(r"^[A-Za-z0-9_.-]+$"),
+    "account": re.compile(r"^[A-Za-z0-9_.-]+$"),
+    "time": re.compile(r"^(\d+-)?\d+(:\d{2}){0,2}$"),
+    "memory": re.compile(r"^\d+[KMGT]?$"),
+}
+_SAFE_PATH = re.compile(r"^[A-Za-z0-9_./+-]+$")
+
+
+class SlurmExecutor:
+    """Submits the tasks as one Slurm job array (``sbatch``); state comes from ``scontrol``."""
+
+    def __init__(self, settings: dict[str, object] | None = None) -> None:
+        settings = dict(settings or {})
+        for key, value in settings.items():
+            if key == "cpus":
+                if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 1024:
+                    raise CaseError(f"slurm.cpus: {value!r} is out of range; allowed integers 1 to 1024")
+            elif key in _SLURM_FIELDS:
+                if value is not None and not _SLURM_FIELDS[key].match(str(value)):
+                    raise CaseError(f"slurm.{key}: {value!r} is not allowed (pattern {_SLURM_FIELDS[key].pattern})")
+            else:
+                raise CaseError(f"slurm.{key}: unknown field; allowed: account, cpus, memory, partition, time")
+        self.settings = settings
+
+    def render(self, root: Path, point_dirs: list[Path], indices: list[int]) -> Path:
+        """Write the array script and the points list; return the script's path."""
+        for path in [root, *point_dirs, Path(sys.executable)]:
+            if not _SAFE_PATH.match(str(path)):
+                raise CaseError(f"path {str(path)!r}: only letters, digits and _ . / + - may reach a batch script")
+        slurm = root / "slurm"
+        slurm.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(slurm / "points.txt", "".join(f"{d}\n" for d in point_dirs))
+        env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES / "slurm"), undefined=jinja2.StrictUndefined)
+        script = env.get_template("array.sh.j2").render(
+            name=json.loads((root / "sweep.json").read_text())["name"], root=str(root), python=sys.executable,
+            array=",".join(str(i) for i in indices), cpus=self.settings.get("cpus", 1),
+            partition=self.settings.get("partition"), time=self.settings.get("time"),
+            memory=self.settings.get("memory"), account=self.settings.get("account"))
+        path = slurm / "array.sh"
+        atomic_write_text(path, script)
+        return path
+
+    def submit(self, root: Path, all_dirs: list[Path], only: list[Path] | None = None, hold: bool = False) -> str:
+        """Submit the points (``only`` a subset, e.g. the failed ones) as one array; return the job id."""
+        only = all_dirs if only is None else only
+        indices = [all_dirs.index(d) for d in only]
+        for d in only:
+            (d / "status.json").unlink(missing_ok=True)
+        script = self.render(root, all_dirs, indices)
+        cmd = ["sbatch", "--parsable"] + (["--hold"] if hold else []) + [str(script)]
+        out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if out.returncode != 0:
+            raise RuntimeError(f"sbatch failed: {out.stderr.strip()}")
+        job = out.stdout.strip().split(";")[0]
+        jobs_file = root / "slurm" / "jobs.json"
+        jobs = json.loads(jobs_file.read_text()) if jobs_file.exists() else []
+        jobs.append({"job": job, "points": [d.name for d in only]})
+        atomic_write_text(jobs_file, json.dumps(jobs, indent=1))
+        return job
+
+    @staticmethod
+    def scheduler_states(job: str) -> dict[int, str]:
+        """Array task index -> Slurm state (PENDING, RUNNING, COMPLETED, FAILED, CANCELLED, TIMEOUT, ...)."""
+        out = subprocess.run(["scontrol", "show", "job", "-o", job], capture_output=True, text=True, check=False)
+        states: dict[int, str] = {}
+        for line in out.stdout.splitlines():
+            fields = dict(f.split("=", 1) for f in line.split() if "=" in f)
+            task, state = fields.get("ArrayTaskId", ""), fields.get("JobState", "UNKNOWN")
+            for part in task.split(","):
+                if "-" in part:
+                    lo, hi = part.split("%")[0].split("-")
+                    states.update({i: state for i in range(int(lo), int(hi) + 1)})
+                elif part.isdigit():
+                    states[int(part)] = state
+        return states
