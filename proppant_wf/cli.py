@@ -1,4 +1,5 @@
-"""The ``pwf`` command: ``pwf run case.yaml``, ``pwf doctor``.
+"""The ``pwf`` command: ``pwf run case.yaml``, ``pwf doctor``, and the evidence loop
+``pwf compare|diagnose|calibrate study.yaml``, ``pwf synth``.
 
 Bad input exits with code 2 and one line naming the field; a failing solver exits with code 1 and
 names its log.
@@ -33,11 +34,42 @@ def main(argv: list[str] | None = None) -> int:
 
     sub.add_parser("doctor", help="list the solvers with their versions and paths")
 
+    cmp_p = sub.add_parser("compare", help="model against the measurements of a study; writes an HTML report")
+    cmp_p.add_argument("study", type=Path, help="study file (YAML)")
+    cmp_p.add_argument("--out", type=Path, default=None, help="report file (default: <study>.report.html)")
+    cmp_p.add_argument("--fidelity", choices=("fast",), default="fast", help="model: the fast model")
+
+    diag_p = sub.add_parser("diagnose", help="rank the mechanisms missing from the model by evidence")
+    diag_p.add_argument("study", type=Path)
+    diag_p.add_argument("--json", action="store_true", help="print one JSON object")
+    diag_p.add_argument("--fidelity", choices=("fast",), default="fast")
+
+    cal_p = sub.add_parser("calibrate", help="add a mechanism, refit, append to the study's error ledger")
+    cal_p.add_argument("study", type=Path)
+    cal_p.add_argument("--add", required=True, metavar="NAME", help="mechanism to add")
+    cal_p.add_argument("--out", type=Path, default=None, help="report file (default: <study>.report.html)")
+
+    syn_p = sub.add_parser("synth", help="write a study with a hidden effect (fast model + seeded noise)")
+    syn_p.add_argument("out", type=Path, help="directory for the study and its CSV files")
+    syn_p.add_argument("--hidden", default=None, help="mechanism switched on (default: none)")
+    syn_p.add_argument("--seed", type=int, default=0)
+    syn_p.add_argument("--design", choices=("default", "ambiguous"), default="default")
+    syn_p.add_argument("--name", default=None, help="study name")
+
     args = parser.parse_args(argv)
     if args.command == "doctor":
         return doctor()
+    if args.command in ("compare", "diagnose", "calibrate", "synth"):
+        try:
+            return _evidence(args)
+        except CaseError as exc:
+            print(f"pwf: {getattr(args, 'study', None) or args.out}: {exc}", file=sys.stderr)
+            return 2
     try:
         case = load(args.case)
+        from . import mechanisms
+
+        mechanisms.resolve(case)  # the mechanisms section is validated by the plugins that own it
     except CaseError as exc:
         print(f"pwf: {args.case}: {exc}", file=sys.stderr)
         return 2
@@ -45,6 +77,41 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.case}: valid case '{case.name}'")
         return 0
     return _run(case, args)
+
+
+def _evidence(args) -> int:
+    import json
+
+    from .evidence import calibrate, compare, diagnose, measurements, report, synth
+
+    if args.command == "synth":
+        study = synth.make_study(args.out, args.hidden, seed=args.seed, kind=args.design, name=args.name)
+        print(study.path)
+        return 0
+    study = measurements.load_study(args.study)
+    if args.command == "diagnose":
+        result = diagnose.diagnose(study)
+        if args.json:
+            keys = ("mechanism", "parameters", "rmse_before", "rmse_after", "delta_bic", "lrt_p", "warranted")
+            print(json.dumps({"ranking": [{k: r[k] for k in keys} for r in result["ranking"]],
+                              "verdict": result["verdict"], "ambiguous": result["ambiguous"],
+                              "message": result["message"]}))
+        else:
+            print(diagnose.format_text(result))
+        return 0
+    if args.command == "calibrate":
+        res, ledger = calibrate.calibrate(study, args.add)
+        for entry in ledger:
+            params = "; ".join(f"{k} = {v['display']} ({v['interval']})" for k, v in entry["parameters"].items())
+            print(f"{entry['version']:40s} reduced chi2 {entry['reduced_chi2']:8.3g}  {params}")
+    result = compare.compare(study)
+    out = args.out or study.path.with_suffix(".report.html")
+    report.write(study, result, calibrate.read_ledger(study), out)
+    if args.command == "compare":
+        for line in result["where_it_fails"]:
+            print(line)
+    print(f"report: {out}")
+    return 0
 
 
 def _run(case, args) -> int:

@@ -1,0 +1,112 @@
+"""``pwf diagnose``: which catalogue mechanism is missing from the model?
+
+Each candidate not yet in the model is added, its fitted parameters are fitted together with the
+study's free parameters (and the model's own fitted ones), and the candidates are ranked by
+Delta BIC = chi2_after - chi2_before + k ln n (k the added parameters, n the data points) with a
+likelihood-ratio test, p = P(chi2_k > chi2_before - chi2_after). A candidate is warranted when
+Delta BIC < ``BIC_THRESHOLD`` ("very strong" on the Kass-Raftery scale) and p < ``P_THRESHOLD``.
+When a second warranted candidate lies within ``AMBIGUITY`` of the best, the verdict is null and the
+measurement that would tell them apart is named.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from scipy.stats import chi2 as chi2_dist
+
+from .. import mechanisms as mech_mod
+from .calibrate import fit, model_state, predict_series
+from .measurements import Study
+
+BIC_THRESHOLD = -10.0
+P_THRESHOLD = 1e-3
+AMBIGUITY = 4.0
+
+
+def diagnose(study: Study, candidates: list[str] | None = None) -> dict[str, Any]:
+    mechs, scales, _ = model_state(study)
+    own = [n for n in mechs if mech_mod.get(n).fitted]
+    before = fit(study, mechs, scales, own)
+    n = before.n
+    names = candidates or [c for c in mech_mod.catalogue() if c not in mechs]
+    ranking = []
+    fits = {}
+    for name in names:
+        after = fit(study, before.mechanisms, before.scales, [*own, name])
+        k = len(mech_mod.get(name).fitted)
+        drop = max(0.0, before.chi2 - after.chi2)
+        dbic = after.chi2 - before.chi2 + k * math.log(n)
+        params = {key.split(".", 1)[1]: mech_mod.get(name).parameter(key.split(".", 1)[1]).format(v)
+                  for key, (v, _lo, _hi) in after.intervals.items() if key.startswith(name + ".")}
+        values = {key.split(".", 1)[1]: v for key, (v, _lo, _hi) in after.intervals.items()
+                  if key.startswith(name + ".")}
+        ranking.append({"mechanism": name, "parameters": params, "values": values,
+                        "rmse_before": before.rmse, "rmse_after": after.rmse,
+                        "chi2_before": before.chi2, "chi2_after": after.chi2,
+                        "reduced_chi2_after": after.reduced_chi2, "delta_bic": dbic,
+                        "lrt_p": float(chi2_dist.sf(drop, k)) if k else 1.0,
+                        "warranted": bool(dbic < BIC_THRESHOLD and (chi2_dist.sf(drop, k) if k else 1) < P_THRESHOLD)})
+        fits[name] = after
+    ranking.sort(key=lambda r: r["delta_bic"])
+    warranted = [r for r in ranking if r["warranted"]]
+    out: dict[str, Any] = {"ranking": ranking, "verdict": None, "n_points": n,
+                           "reduced_chi2_before": before.reduced_chi2, "ambiguous": None}
+    if not warranted:
+        out["message"] = "no missing effect is warranted (no candidate pays for its parameters)"
+        return out
+    best = warranted[0]
+    rivals = [r for r in warranted[1:] if r["delta_bic"] - best["delta_bic"] < AMBIGUITY]
+    if rivals:
+        other = rivals[0]
+        test = discriminating_measurement(study, fits[best["mechanism"]], fits[other["mechanism"]])
+        out["ambiguous"] = {"candidates": [best["mechanism"], other["mechanism"]], "experiment": test}
+        out["message"] = (f"{best['mechanism']} and {other['mechanism']} explain the data about equally well "
+                          f"(Delta BIC {best['delta_bic']:.1f} vs {other['delta_bic']:.1f}); to tell them apart, "
+                          f"measure {test['describe']}")
+        return out
+    out["verdict"] = best["mechanism"]
+    out["message"] = (f"missing effect: {best['mechanism']} (Delta BIC {best['delta_bic']:.1f}, "
+                      f"LRT p = {best['lrt_p']:.2g}), rmse {best['rmse_before']:.3g} -> {best['rmse_after']:.3g}")
+    return out
+
+
+def discriminating_measurement(study: Study, fit_a, fit_b) -> dict[str, Any]:
+    """The series condition, closure pressure and time at pressure where two fitted models differ most,
+    relative to that series' typical uncertainty."""
+    best = None
+    for s in study.series:
+        d = s.data
+        p = np.linspace(max(1e6, d.pressure.min() * 0.5), d.pressure.max() * 1.5, 12)
+        for t in sorted({0.0, float(d.time_h.max()), 50.0}):
+            tt = np.full_like(p, t)
+            a = predict_series(s, fit_a.mechanisms, fit_a.scales, p, tt)
+            b = predict_series(s, fit_b.mechanisms, fit_b.scales, p, tt)
+            scores = []
+            if d.has_width:
+                scores.append(np.abs(a.width - b.width) / np.nanmedian(d.sigma_width))
+            if d.has_conductivity:
+                rel = np.nanmedian(d.sigma_conductivity / d.conductivity)
+                scores.append(np.abs(np.log(a.conductivity / b.conductivity)) / rel)
+            score = np.max(scores, axis=0)
+            i = int(np.argmax(score))
+            if best is None or score[i] > best["separation_sigma"]:
+                best = {"series": s.name, "closure_pressure_MPa": round(float(p[i]) / 1e6, 2), "time_h": t,
+                        "separation_sigma": float(score[i])}
+    best["describe"] = (f"series {best['series']} at {best['closure_pressure_MPa']:g} MPa after "
+                        f"{best['time_h']:g} h at pressure "
+                        f"(predictions differ by {best['separation_sigma']:.1f} sigma)")
+    return best
+
+
+def format_text(result: dict[str, Any]) -> str:
+    lines = [f"{'mechanism':12s} {'dBIC':>9s} {'LRT p':>9s} {'rmse before':>12s} {'rmse after':>11s}  parameters"]
+    for r in result["ranking"]:
+        params = ", ".join(f"{k}={v}" for k, v in r["parameters"].items())
+        mark = "*" if r["warranted"] else " "
+        lines.append(f"{r['mechanism']:11s}{mark} {r['delta_bic']:9.1f} {r['lrt_p']:9.2g} {r['rmse_before']:12.3g} "
+                     f"{r['rmse_after']:11.3g}  {params}")
+    lines.append(result["message"])
+    return "\n".join(lines)

@@ -1,0 +1,163 @@
+"""The fast model: a case -> fracture width, embedment and conductivity against closure pressure, in
+milliseconds, from the physics of the pack (not a curve fit). See docs/fast_model.md.
+
+Steps (arrays over the points, vectorized):
+
+1. Grains: number per face area from the concentration (as :mod:`proppant_wf.pack` does), the Sauter
+   diameter d_s of the size distribution (load-bearing and flow diameter).
+2. Contacts: monolayer - every grain touches both faces (n_wall = n_A); multilayer - the wall layer packs
+   denser, coverage c + (0.82 - c)(1 - 1/L), and each grain rests on three below (close-packed layers).
+3. Loads: F = p / (n_wall (1 - crushed)), solved self-consistently with the mechanisms' ``fast_load``.
+4. Hertz: sphere (E_p, nu_p) on a half-space (E_r, nu_r): approach delta = (9 F^2 / (16 E*^2 R))^(1/3),
+   1/E* = (1-nu_r^2)/E_r + (1-nu_p^2)/E_p; the rock's share (1-nu_r^2)/E_r * E* is the embedment.
+   Grain-grain contacts (E*_pp = E_p / (2(1-nu_p^2)), R/2) compress a multilayer between its layers.
+5. Width: w = w0 + extra aperture - 2 (embedment + grain flattening) - (L-1) * interlayer approach.
+   Plate compliance 2 p h / E_r (the plates' own compression) is reported apart: it moves a
+   displacement transducer but does not narrow the aperture.
+6. Kozeny–Carman on the compressed, embedded pack: porosity from the solid left in the aperture (grain
+   volume less the embedded spherical caps), k = d_s^2 phi^3 / (KOZENY_CARMAN (1 - phi)^2), conductivity k w.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import mechanisms as mech_mod
+
+KOZENY_CARMAN = 180.0  # Carman's constant: Kozeny constant 5 x 36 for spheres (Carman 1937)
+JAMMED_COVERAGE = 0.82  # projected-area fraction at which random discs jam (wall layer of a multilayer)
+LAYER_SPACING = math.sqrt(2.0 / 3.0)  # layer spacing of close-packed spheres over their diameter
+REFERENCE_COVERAGE = 0.75  # coverage of a "full monolayer" used to turn a mass per area into layers
+LOAD_ITERATIONS = 12  # fixed-point iterations load <-> crushing
+
+
+@functools.lru_cache(maxsize=64)
+def grain_stats(distribution) -> tuple[float, float, float]:
+    """(mean disc area, mean grain volume, Sauter diameter) of a size distribution (deterministic)."""
+    d = distribution.sample(20_000, np.random.default_rng(12345))
+    return float(np.mean(np.pi * d**2 / 4.0)), float(np.mean(np.pi * d**3 / 6.0)), float(np.sum(d**3) / np.sum(d**2))
+
+
+class State:
+    """Arrays over the measurement points that the mechanisms' fast hooks read and change."""
+
+    def __init__(self, **kw: Any) -> None:
+        self.__dict__.update(kw)
+
+
+@dataclass
+class Prediction:
+    pressure: np.ndarray  # Pa
+    time: np.ndarray  # s at pressure
+    width: np.ndarray  # m, face to face
+    initial_width: float  # m
+    embedment: np.ndarray  # m, rock indentation per face
+    conductivity: np.ndarray  # m^3 (k w)
+    permeability: np.ndarray  # m^2
+    porosity: np.ndarray
+    crushed: np.ndarray
+    plate_compression: np.ndarray  # m, both plates
+
+    @property
+    def embedment_ratio(self) -> np.ndarray:
+        return 2.0 * self.embedment / self.initial_width
+
+
+def _layers(case, disc: float, volume: float) -> tuple[float, float]:
+    """(layers L, grains per face area n_A)."""
+    conc = case.concentration
+    if conc.areal_density is not None:
+        n_a = conc.areal_density / (case.proppant.density * volume)
+        return max(n_a * disc / REFERENCE_COVERAGE, 1e-3), n_a
+    return float(conc.layers), conc.layers * conc.coverage / disc
+
+
+def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict[str, float] | None = None,
+            scales: dict[str, float] | None = None) -> Prediction:
+    """Width, embedment and conductivity of ``case`` at ``pressures`` (Pa; default: the case's).
+
+    ``mechanisms``: ``[(mechanism, params), ...]`` (default: :func:`proppant_wf.mechanisms.resolve`);
+    ``conditions``: experiment conditions (e.g. ``soak_time`` in s) given to every mechanism with a condition
+    parameter of that name; ``time_h``: hours at each pressure (creep); ``scales``: study free parameters
+    ``conductivity_scale`` (multiplies Kozeny–Carman) and ``rock_modulus_scale``.
+    """
+    p = np.asarray(case.closure_pressures if pressures is None else pressures, dtype=float)
+    t = np.zeros_like(p) if time_h is None else np.asarray(time_h, dtype=float) * 3600.0 * np.ones_like(p)
+    mechs = mech_mod.resolve(case) if mechanisms is None else mechanisms
+    conditions = conditions or {}
+    scales = scales or {}
+    active = []
+    for m, params in mechs:
+        params = dict(params)
+        for prm in m.parameters:
+            if prm.condition and prm.name in conditions:
+                params[prm.name] = conditions[prm.name]
+        active.append((m, params))
+
+    disc, volume, ds = grain_stats(case.size_distribution)
+    layers, n_a = _layers(case, disc, volume)
+    c = case.concentration.coverage
+    if layers > 1.0:
+        wall_cov = c + (JAMMED_COVERAGE - c) * (1.0 - 1.0 / layers)
+        n_wall = wall_cov / disc
+        w0 = ds * (1.0 + (layers - 1.0) * LAYER_SPACING)
+    else:
+        n_wall = n_a
+        w0 = ds
+    s = State(case=case, p=p, time=t, proppant=case.proppant.name, radius=ds / 2.0, sauter=ds,
+              rock_E=np.full_like(p, case.rock.youngs_modulus * scales.get("rock_modulus_scale", 1.0)),
+              rock_nu=case.rock.poisson_ratio, grain_E=case.proppant.youngs_modulus,
+              grain_nu=case.proppant.poisson_ratio, friction_angle=case.rock.friction_angle,
+              n_wall=np.full_like(p, n_wall), extra_aperture=np.zeros_like(p), crushed=np.zeros_like(p),
+              fines=np.zeros_like(p), k_factor=np.ones_like(p))
+    for m, params in active:
+        m.fast_material(s, params)
+
+    loaders = [(m, prm) for m, prm in active if type(m).fast_load is not mech_mod.Mechanism.fast_load]
+    for _ in range(LOAD_ITERATIONS if loaders else 1):
+        s.force = p / (s.n_wall * (1.0 - s.crushed))
+        previous = s.crushed
+        for m, params in loaders:
+            m.fast_load(s, params)
+        if loaders:
+            s.crushed = 0.5 * (previous + s.crushed)  # damped: the crushed fraction feeds back on the load
+    s.force = p / (s.n_wall * (1.0 - s.crushed))
+
+    # Hertz: sphere on half-space
+    rock_c = (1.0 - s.rock_nu**2) / s.rock_E
+    grain_c = (1.0 - s.grain_nu**2) / s.grain_E
+    e_star = 1.0 / (rock_c + grain_c)
+    approach = (9.0 * s.force**2 / (16.0 * e_star**2 * s.radius)) ** (1.0 / 3.0)
+    s.embedment = approach * rock_c * e_star
+    s.flattening = approach * grain_c * e_star
+    for m, params in active:
+        m.fast_embedment(s, params)
+    s.embedment = np.minimum(s.embedment, 0.95 * s.radius)
+
+    inter = np.zeros_like(p)
+    if layers > 1.0:
+        n_layer = n_a / layers
+        f_gg = p / (n_layer * 3.0 * LAYER_SPACING)
+        e_pp = s.grain_E / (2.0 * (1.0 - s.grain_nu**2))
+        inter = (layers - 1.0) * LAYER_SPACING * (9.0 * f_gg**2 / (16.0 * e_pp**2 * s.radius / 2.0)) ** (1.0 / 3.0)
+    width = w0 + s.extra_aperture - 2.0 * (s.embedment + s.flattening) - inter
+    width = np.maximum(width, 0.05 * ds)
+
+    r, e = s.radius, s.embedment
+    caps = 2.0 * s.n_wall * np.pi * e**2 * (3.0 * r - e) / 3.0
+    solid = n_a * volume - caps
+    s.porosity = np.clip(1.0 - solid / width, 0.05, 0.95)
+    for m, params in active:
+        m.fast_pore(s, params)
+    phi = s.porosity
+    k = (scales.get("conductivity_scale", 1.0) * s.k_factor * s.sauter**2 * phi**3
+         / (KOZENY_CARMAN * (1.0 - phi) ** 2))
+    plate = 2.0 * p * case.plates.thickness / s.rock_E
+    return Prediction(pressure=p, time=t, width=width, initial_width=float(w0), embedment=np.asarray(s.embedment),
+                      conductivity=k * width, permeability=k, porosity=phi, crushed=np.asarray(s.crushed),
+                      plate_compression=plate)
