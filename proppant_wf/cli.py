@@ -56,9 +56,27 @@ def main(argv: list[str] | None = None) -> int:
     syn_p.add_argument("--design", choices=("default", "ambiguous"), default="default")
     syn_p.add_argument("--name", default=None, help="study name")
 
+    for name, text in (("sweep", "expand a sweep file and run its points (local pool or Slurm array)"),
+                       ("status", "each point's state: done, failed (with its log's last lines), pending"),
+                       ("collect", "gather the points' results into one CSV table")):
+        sp = sub.add_parser(name, help=text)
+        sp.add_argument("sweep", type=Path, help="sweep file (YAML)")
+        sp.add_argument("--out", type=Path, default=None, help="sweep directory (default: runs/<sweep name>)")
+        if name == "sweep":
+            sp.add_argument("--executor", choices=("local", "slurm"), default="local")
+            sp.add_argument("--jobs", type=int, default=None, help="local pool size (default: the cores)")
+            sp.add_argument("--dry-run", action="store_true", help="list the points, run nothing")
+            sp.add_argument("--resubmit-failed", action="store_true", help="run only the points that failed")
+
     args = parser.parse_args(argv)
     if args.command == "doctor":
         return doctor()
+    if args.command in ("sweep", "status", "collect"):
+        try:
+            return _sweep(args)
+        except CaseError as exc:
+            print(f"pwf: {args.sweep}: {exc}", file=sys.stderr)
+            return 2
     if args.command in ("compare", "diagnose", "calibrate", "synth"):
         try:
             return _evidence(args)
@@ -112,6 +130,40 @@ def _evidence(args) -> int:
             print(line)
     print(f"report: {out}")
     return 0
+
+
+def _sweep(args) -> int:
+    from .hpc import executors, sweep
+
+    s = sweep.load(args.sweep)
+    root = args.out or Path("runs") / s.name
+    if args.command == "sweep" and args.dry_run:
+        for p in s.points:
+            print(f"{p.name}  {p.digest}  " + ", ".join(f"{k}={v}" for k, v in p.values.items()))
+        return 0
+    dirs = executors.prepare(s, root)
+    if args.command == "status":
+        for d in dirs:
+            st = executors.state(d)
+            print(f"{st.state:8s} {st.name}")
+            if st.state == "failed":
+                print("         " + st.log_tail.replace("\n", "\n         "))
+        return 0
+    if args.command == "collect":
+        rows = executors.collect(root)
+        executors.write_table(rows, root / "collected.csv")
+        print(f"{len(rows)} rows from {len({r['point'] for r in rows})} points: {root / 'collected.csv'}")
+        return 0
+    chosen = [d for d in dirs if executors.state(d).state == "failed"] if args.resubmit_failed else \
+        [d for d in dirs if executors.state(d).state != "done"]
+    if args.executor == "slurm":
+        job = executors.SlurmExecutor(s.settings.get("slurm")).submit(root, dirs, only=chosen)
+        print(f"submitted {len(chosen)} points as Slurm job array {job}")
+        return 0
+    codes = executors.LocalExecutor(args.jobs).submit(chosen)
+    failed = sum(1 for c in codes if c != 0)
+    print(f"{len(chosen) - failed} of {len(chosen)} points done; {failed} failed (pwf status shows their logs)")
+    return 1 if failed else 0
 
 
 def _run(case, args) -> int:
