@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         sp.add_argument("sweep", type=Path, help="sweep file (YAML)")
         sp.add_argument("--out", type=Path, default=None, help="sweep directory (default: runs/<sweep name>)")
         if name == "sweep":
-            sp.add_argument("--executor", choices=("local", "slurm"), default="local")
+            sp.add_argument("--executor", choices=("local", "slurm", "pbs"), default="local")
             sp.add_argument("--jobs", type=int, default=None, help="local pool size (default: the cores)")
             sp.add_argument("--dry-run", action="store_true", help="list the points, run nothing")
             sp.add_argument("--resubmit-failed", action="store_true", help="run only the points that failed")
@@ -142,9 +142,10 @@ def _sweep(args) -> int:
             print(f"{p.name}  {p.digest}  " + ", ".join(f"{k}={v}" for k, v in p.values.items()))
         return 0
     dirs = executors.prepare(s, root)
+    view = executors.SlurmExecutor.point_states(root)
+    states = [executors.combined_state(d, view.get(d.name)) for d in dirs]
     if args.command == "status":
-        for d in dirs:
-            st = executors.state(d)
+        for st in states:
             print(f"{st.state:8s} {st.name}")
             if st.state == "failed":
                 print("         " + st.log_tail.replace("\n", "\n         "))
@@ -154,10 +155,14 @@ def _sweep(args) -> int:
         executors.write_table(rows, root / "collected.csv")
         print(f"{len(rows)} rows from {len({r['point'] for r in rows})} points: {root / 'collected.csv'}")
         return 0
-    chosen = [d for d in dirs if executors.state(d).state == "failed"] if args.resubmit_failed else \
-        [d for d in dirs if executors.state(d).state != "done"]
+    again = {"failed", "cancelled", "timeout"} | (set() if args.resubmit_failed else {"pending"})
+    chosen = [d for d, st in zip(dirs, states, strict=True) if st.state in again]
+    if args.executor == "pbs":
+        script = executors.PbsScript(s.settings.get("pbs")).render(root, chosen)
+        print(f"wrote the PBS array script for {len(chosen)} points: qsub {script}")
+        return 0
     if args.executor == "slurm":
-        job = executors.SlurmExecutor(s.settings.get("slurm")).submit(root, dirs, only=chosen)
+        job = executors.SlurmExecutor(s.settings.get("slurm")).submit(root, chosen)
         print(f"submitted {len(chosen)} points as Slurm job array {job}")
         return 0
     codes = executors.LocalExecutor(args.jobs).submit(chosen)

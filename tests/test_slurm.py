@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
-import time
+import sys
 from pathlib import Path
 
 import pytest
@@ -43,13 +43,10 @@ def cluster(tmp_path_factory):
         assert not (state / pid_file).exists()
 
 
-def wait_for(dirs, timeout=300):
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        if all((d / "status.json").exists() for d in dirs):
-            return
-        time.sleep(0.5)
-    raise AssertionError("tasks did not finish in time")
+def wait_for(root, dirs, timeout=300):
+    states = executors.wait(root, dirs, timeout)
+    assert all(s.state in executors.FINISHED for s in states), "tasks did not finish in time"
+    return [s.state for s in states]
 
 
 def test_array_runs_fails_resubmits_and_cancels(cluster, tmp_path):
@@ -64,24 +61,37 @@ def test_array_runs_fails_resubmits_and_cancels(cluster, tmp_path):
     (dirs[2] / "case.yaml").write_text(good.replace("20 GPa", "2000 GPa"))  # an injected failure
     slurm = executors.SlurmExecutor({"cpus": 1, "time": "00:10:00", "partition": "debug"})
     job = slurm.submit(root, dirs)
-    wait_for(dirs)
-    assert [executors.state(d).state for d in dirs] == ["done", "done", "failed"]
+    assert wait_for(root, dirs) == ["done", "done", "failed"]
     assert "rock.youngs_modulus" in executors.state(dirs[2]).log_tail
     done_stamp = (dirs[0] / "run" / "results.csv").stat().st_mtime_ns
     (dirs[2] / "case.yaml").write_text(good)
-    slurm.submit(root, dirs, only=[dirs[2]])
-    wait_for(dirs)
-    assert [executors.state(d).state for d in dirs] == ["done"] * 3
+    slurm.submit(root, [dirs[2]])
+    assert wait_for(root, dirs) == ["done"] * 3
     assert (dirs[0] / "run" / "results.csv").stat().st_mtime_ns == done_stamp  # finished work untouched
     assert len(executors.collect(root)) == 6
     # a cancelled array is seen as cancelled, not waited on
-    held = slurm.submit(root, dirs, only=[dirs[1]], hold=True)
+    held = slurm.submit(root, [dirs[1]], hold=True)
+    assert executors.combined_state(dirs[1], slurm.point_states(root)[dirs[1].name]).state == "queued"
     subprocess.run(["scancel", held], check=True)
-    deadline = time.time() + 30
-    while time.time() < deadline and set(slurm.scheduler_states(held).values()) != {"CANCELLED"}:
-        time.sleep(0.3)
-    assert set(slurm.scheduler_states(held).values()) == {"CANCELLED"}
+    assert wait_for(root, dirs, timeout=30) == ["done", "cancelled", "done"]
     assert slurm.scheduler_states(job)  # the first array is still known to the controller
+    # pwf status shows the same, from the scheduler, without waiting on the cancelled task
+    status = subprocess.run([sys.executable, "-m", "proppant_wf.cli", "status", str(tmp_path / "sweep.yaml"),
+                             "--out", str(root)], capture_output=True, text=True, timeout=60)
+    assert status.returncode == 0 and "cancelled" in status.stdout
+
+
+def test_pbs_script_is_written_with_the_same_layout(tmp_path):
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump(BASE))
+    (tmp_path / "sweep.yaml").write_text(yaml.safe_dump(
+        {"name": "pbs_s", "base": "base.yaml", "grid": {"rock.youngs_modulus": ["1 GPa", "5 GPa"]}}))
+    s = sweep.load(tmp_path / "sweep.yaml")
+    dirs = executors.prepare(s, tmp_path / "run")
+    script = executors.PbsScript({"cpus": 2, "memory": "4G", "time": "01:00:00"}).render(tmp_path / "run", dirs)
+    text = script.read_text()
+    assert "#PBS -J 0-1" in text and "select=1:ncpus=2:mem=4gb" in text and "walltime=01:00:00" in text
+    listed = (script.parent / "points.txt").read_text().split()
+    assert listed == [str(d) for d in dirs]
 
 
 def test_strings_that_reach_the_script_are_validated():

@@ -117,53 +117,81 @@ _SLURM_FIELDS = {
 _SAFE_PATH = re.compile(r"^[A-Za-z0-9_./+-]+$")
 
 
-class SlurmExecutor:
-    """Submits the tasks as one Slurm job array (``sbatch``); state comes from ``scontrol``."""
+class BatchScript:
+    """A job-array script for a batch scheduler, rendered from ``templates/<scheduler>/array.sh.j2``.
+
+    Every string that reaches the script is checked against a strict pattern first, so nothing from a
+    sweep file is ever executed by a shell.
+    """
+
+    scheduler = "batch"
 
     def __init__(self, settings: dict[str, object] | None = None) -> None:
         settings = dict(settings or {})
         for key, value in settings.items():
             if key == "cpus":
                 if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 1024:
-                    raise CaseError(f"slurm.cpus: {value!r} is out of range; allowed integers 1 to 1024")
+                    raise CaseError(f"{self.scheduler}.cpus: {value!r} is out of range; allowed integers 1 to 1024")
             elif key in _SLURM_FIELDS:
                 if value is not None and not _SLURM_FIELDS[key].match(str(value)):
-                    raise CaseError(f"slurm.{key}: {value!r} is not allowed (pattern {_SLURM_FIELDS[key].pattern})")
+                    raise CaseError(f"{self.scheduler}.{key}: {value!r} is not allowed "
+                                    f"(pattern {_SLURM_FIELDS[key].pattern})")
             else:
-                raise CaseError(f"slurm.{key}: unknown field; allowed: account, cpus, memory, partition, time")
+                raise CaseError(f"{self.scheduler}.{key}: unknown field; "
+                                "allowed: account, cpus, memory, partition, time")
         self.settings = settings
 
-    def render(self, root: Path, point_dirs: list[Path], indices: list[int]) -> Path:
-        """Write the array script and the points list; return the script's path."""
+    def render(self, root: Path, point_dirs: list[Path]) -> Path:
+        """Write the array script and its points list under ``root/<scheduler>/``; return the script.
+
+        Array index i runs the point on line i+1 of the list, so a resubmission of some points is an
+        array 0..n-1 over just those (PBS's ``-J`` takes only ranges).
+        """
         for path in [root, *point_dirs, Path(sys.executable)]:
             if not _SAFE_PATH.match(str(path)):
                 raise CaseError(f"path {str(path)!r}: only letters, digits and _ . / + - may reach a batch script")
-        slurm = root / "slurm"
-        slurm.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(slurm / "points.txt", "".join(f"{d}\n" for d in point_dirs))
-        env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES / "slurm"), undefined=jinja2.StrictUndefined)
+        # one folder per submission: a pending array keeps reading its own points list
+        base = root / self.scheduler
+        base.mkdir(parents=True, exist_ok=True)
+        folder = base / f"submission-{len(list(base.glob('submission-*'))):03d}"
+        folder.mkdir()
+        atomic_write_text(folder / "points.txt", "".join(f"{d}\n" for d in point_dirs))
+        env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES / self.scheduler),
+                                 undefined=jinja2.StrictUndefined)
+        path = folder / "array.sh"
         script = env.get_template("array.sh.j2").render(
             name=json.loads((root / "sweep.json").read_text())["name"], root=str(root), python=sys.executable,
-            array=",".join(str(i) for i in indices), cpus=self.settings.get("cpus", 1),
+            folder=str(folder), script=str(path), array=f"0-{len(point_dirs) - 1}" if len(point_dirs) > 1 else "0",
+            cpus=self.settings.get("cpus", 1),
             partition=self.settings.get("partition"), time=self.settings.get("time"),
             memory=self.settings.get("memory"), account=self.settings.get("account"))
-        path = slurm / "array.sh"
         atomic_write_text(path, script)
         return path
 
-    def submit(self, root: Path, all_dirs: list[Path], only: list[Path] | None = None, hold: bool = False) -> str:
-        """Submit the points (``only`` a subset, e.g. the failed ones) as one array; return the job id."""
-        only = all_dirs if only is None else only
-        indices = [all_dirs.index(d) for d in only]
+
+class PbsScript(BatchScript):
+    """Writes the PBS Professional array script (``qsub`` it on the cluster); no PBS runs here."""
+
+    scheduler = "pbs"
+
+
+class SlurmExecutor(BatchScript):
+    """Submits the tasks as one Slurm job array (``sbatch``); state comes from ``scontrol``."""
+
+    scheduler = "slurm"
+
+    def submit(self, root: Path, point_dirs: list[Path], hold: bool = False) -> str:
+        """Submit the points (all, or e.g. only the failed ones) as one array; return the job id."""
+        only = list(point_dirs)
         for d in only:
             (d / "status.json").unlink(missing_ok=True)
-        script = self.render(root, all_dirs, indices)
+        script = self.render(root, only)
         cmd = ["sbatch", "--parsable"] + (["--hold"] if hold else []) + [str(script)]
         out = subprocess.run(cmd, capture_output=True, text=True, check=False)
         if out.returncode != 0:
             raise RuntimeError(f"sbatch failed: {out.stderr.strip()}")
         job = out.stdout.strip().split(";")[0]
-        jobs_file = root / "slurm" / "jobs.json"
+        jobs_file = root / self.scheduler / "jobs.json"
         jobs = json.loads(jobs_file.read_text()) if jobs_file.exists() else []
         jobs.append({"job": job, "points": [d.name for d in only]})
         atomic_write_text(jobs_file, json.dumps(jobs, indent=1))
@@ -184,3 +212,47 @@ class SlurmExecutor:
                 elif part.isdigit():
                     states[int(part)] = state
         return states
+
+    @classmethod
+    def point_states(cls, root: Path) -> dict[str, str]:
+        """Point name -> the scheduler's state of its latest submission (empty if never submitted)."""
+        jobs_file = root / cls.scheduler / "jobs.json"
+        if not jobs_file.exists():
+            return {}
+        view: dict[str, str] = {}
+        for entry in json.loads(jobs_file.read_text()):  # later submissions override earlier ones
+            states = cls.scheduler_states(entry["job"])
+            for index, name in enumerate(entry["points"]):
+                view[name] = states.get(index, view.get(name, "UNKNOWN"))
+        return view
+
+
+# Slurm states of a task that ended without writing status.json, and what `pwf status` calls them.
+_ENDED = {"CANCELLED": "cancelled", "TIMEOUT": "timeout", "DEADLINE": "timeout", "FAILED": "failed",
+          "NODE_FAIL": "failed", "OUT_OF_MEMORY": "failed", "BOOT_FAIL": "failed", "PREEMPTED": "cancelled",
+          "COMPLETED": "failed"}
+_WAITING = {"PENDING": "queued", "CONFIGURING": "queued", "REQUEUED": "queued", "RUNNING": "running",
+            "COMPLETING": "running", "SUSPENDED": "queued"}
+FINISHED = {"done", "failed", "cancelled", "timeout"}
+
+
+def combined_state(point_dir: Path, scheduler_state: str | None) -> PointState:
+    """The point's own files first (done/failed), else what the scheduler says of its task."""
+    own = state(point_dir)
+    if own.state != "pending" or scheduler_state is None:
+        return own
+    name = _ENDED.get(scheduler_state) or _WAITING.get(scheduler_state, "pending")
+    return PointState(own.name, name, None, own.log_tail)
+
+
+def wait(root: Path, point_dirs: list[Path], timeout: float, poll: float = 0.5) -> list[PointState]:
+    """Wait until every point is finished (done, failed, cancelled or timed out) or ``timeout`` s pass."""
+    import time
+
+    deadline = time.time() + timeout
+    while True:
+        view = SlurmExecutor.point_states(root)
+        states = [combined_state(d, view.get(d.name)) for d in point_dirs]
+        if all(s.state in FINISHED for s in states) or time.time() > deadline:
+            return states
+        time.sleep(poll)
