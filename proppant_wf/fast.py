@@ -15,7 +15,10 @@ Steps (arrays over the points, vectorized):
    Plate compliance 2 p h / E_r (the plates' own compression) is reported apart: it moves a
    displacement transducer but does not narrow the aperture.
 6. Kozeny–Carman on the compressed, embedded pack: porosity from the solid left in the aperture (grain
-   volume less the embedded spherical caps), k = d_s^2 phi^3 / (KOZENY_CARMAN (1 - phi)^2), conductivity k w.
+   volume less the embedded spherical caps, grain by grain for a polydisperse monolayer),
+   k = d_s^2 phi^3 / (KOZENY_CARMAN (1 - phi)^2), conductivity k w.
+   Polydisperse monolayers: only the grains taller than the aperture carry load (each squeezed by
+   d_i - w between two Hertz contacts); the aperture solves n_A <F_i(w)> = p.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from . import mechanisms as mech_mod
 KOZENY_CARMAN = 180.0  # Carman's constant: Kozeny constant 5 x 36 for spheres (Carman 1937)
 JAMMED_COVERAGE = 0.82  # projected-area fraction at which random discs jam (wall layer of a multilayer)
 LAYER_SPACING = math.sqrt(2.0 / 3.0)  # layer spacing of close-packed spheres over their diameter
+SEATED_POROSITY = 0.544  # porosity of a seated 2-layer pack measured in the DEM stage (docs/fast_model.md)
 REFERENCE_COVERAGE = 0.75  # coverage of a "full monolayer" used to turn a mass per area into layers
 LOAD_ITERATIONS = 12  # fixed-point iterations load <-> crushing
 
@@ -77,6 +81,49 @@ def _layers(case, disc: float, volume: float) -> tuple[float, float]:
     return float(conc.layers), conc.layers * conc.coverage / disc
 
 
+def _monolayer_diameters(case, n_a: float) -> np.ndarray | None:
+    """Diameters of the grains on the case's face (quantiles of the size distribution), or None if one size."""
+    dist = case.size_distribution
+    if dist.d_max - dist.d_min < 1e-12:
+        return None
+    count = int(min(max(round(n_a * case.plates.length_x * case.plates.length_y), 2), 300))
+    sample = _size_sample(dist)
+    return np.quantile(sample, (np.arange(count) + 0.5) / count)
+
+
+@functools.lru_cache(maxsize=64)
+def _size_sample(distribution) -> np.ndarray:
+    return np.sort(distribution.sample(20_000, np.random.default_rng(54321)))
+
+
+def _monolayer_closure(d: np.ndarray, n_a: float, p: np.ndarray,
+                       e_star: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Aperture w(p) of a polydisperse monolayer, the loaded grains per area and their mean radius.
+
+    Each grain taller than w is squeezed by d - w, shared by its two Hertz grain-face contacts:
+    F_i = 4/3 E* sqrt(R_i) ((d_i - w)/2)^(3/2); the closure stress is n_a <F_i> (bisection in w).
+    """
+    e_star = np.broadcast_to(e_star, p.shape)
+    lo = np.full_like(p, 0.3 * d.min())
+    hi = np.full_like(p, d.max())
+
+    def stress(w: np.ndarray) -> np.ndarray:
+        gap = np.clip(d[None, :] - w[:, None], 0.0, None) / 2.0
+        force = 4.0 / 3.0 * e_star[:, None] * np.sqrt(d[None, :] / 2.0) * gap**1.5
+        return n_a * force.mean(axis=1)
+
+    for _ in range(40):  # 2^-40 of the size range
+        mid = 0.5 * (lo + hi)
+        too_open = stress(mid) < p
+        hi = np.where(too_open, mid, hi)
+        lo = np.where(too_open, lo, mid)
+    w = 0.5 * (lo + hi)
+    carrying = d[None, :] > w[:, None]
+    loaded = n_a * np.mean(carrying, axis=1)
+    radius = 0.5 * np.sum(carrying * d[None, :], axis=1) / np.maximum(carrying.sum(axis=1), 1)
+    return w, loaded, radius
+
+
 def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict[str, float] | None = None,
             scales: dict[str, float] | None = None) -> Prediction:
     """Width, embedment and conductivity of ``case`` at ``pressures`` (Pa; default: the case's).
@@ -105,10 +152,15 @@ def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict
     if layers > 1.0:
         wall_cov = c + (JAMMED_COVERAGE - c) * (1.0 - 1.0 / layers)
         n_wall = wall_cov / disc
-        w0 = ds * (1.0 + (layers - 1.0) * LAYER_SPACING)
+        # a thin random pack between two faces is loose: the DEM stage seats a 2-layer 20/40 ceramic pack at
+        # porosity 0.544 (10 x 10 mm, 0.1 MPa); close-packed layers (LAYER_SPACING) would give 0.26
+        w0 = n_a * volume / (1.0 - SEATED_POROSITY)
     else:
         n_wall = n_a
         w0 = ds
+    mono = _monolayer_diameters(case, n_a) if layers <= 1.0 else None
+    if mono is not None:
+        w0 = float(mono.max())  # the tallest grain meets the top face first
     s = State(case=case, p=p, time=t, proppant=case.proppant.name, radius=ds / 2.0, sauter=ds,
               rock_E=np.full_like(p, case.rock.youngs_modulus * scales.get("rock_modulus_scale", 1.0)),
               rock_nu=case.rock.poisson_ratio, grain_E=case.proppant.youngs_modulus,
@@ -117,9 +169,15 @@ def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict
               fines=np.zeros_like(p), k_factor=np.ones_like(p))
     for m, params in active:
         m.fast_material(s, params)
+    wall_factor = s.n_wall / n_wall  # mechanisms (roughness) change the share of grains on a face
+    rock_c = (1.0 - s.rock_nu**2) / s.rock_E
+    grain_c = (1.0 - s.grain_nu**2) / s.grain_E
+    e_star = 1.0 / (rock_c + grain_c)
 
     loaders = [(m, prm) for m, prm in active if type(m).fast_load is not mech_mod.Mechanism.fast_load]
     for _ in range(LOAD_ITERATIONS if loaders else 1):
+        # crushing is judged on the mean grain load (all grains on the face sharing it) - a simplification
+        # for polydisperse monolayers, whose tallest grains carry more (see docs/fast_model.md)
         s.force = p / (s.n_wall * (1.0 - s.crushed))
         previous = s.crushed
         for m, params in loaders:
@@ -127,12 +185,17 @@ def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict
         if loaders:
             s.crushed = 0.5 * (previous + s.crushed)  # damped: the crushed fraction feeds back on the load
     s.force = p / (s.n_wall * (1.0 - s.crushed))
+    if mono is not None:
+        # polydisperse monolayer: only the grains taller than the aperture carry the closure stress;
+        # crushed grains drop out and the aperture closes until enough others carry it
+        s.poly_width, _, _ = _monolayer_closure(mono, n_a * (1.0 - s.crushed), p, e_star)
 
     # Hertz: sphere on half-space
-    rock_c = (1.0 - s.rock_nu**2) / s.rock_E
-    grain_c = (1.0 - s.grain_nu**2) / s.grain_E
-    e_star = 1.0 / (rock_c + grain_c)
-    approach = (9.0 * s.force**2 / (16.0 * e_star**2 * s.radius)) ** (1.0 / 3.0)
+    if mono is None:
+        approach = (9.0 * s.force**2 / (16.0 * e_star**2 * s.radius)) ** (1.0 / 3.0)
+    else:
+        # each carrying grain is squeezed by d_i - w; fewer grains on a face (wall_factor) load each more
+        approach = 0.5 * (w0 - s.poly_width) * wall_factor ** (-2.0 / 3.0)
     s.embedment = approach * rock_c * e_star
     s.flattening = approach * grain_c * e_star
     for m, params in active:
@@ -149,14 +212,25 @@ def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict
     width = np.maximum(width, 0.05 * ds)
 
     r, e = s.radius, s.embedment
-    caps = 2.0 * s.n_wall * np.pi * e**2 * (3.0 * r - e) / 3.0
+    if mono is not None:
+        # each loaded grain sinks by its own share of d_i - w: sum its two embedded caps
+        share = e / np.maximum(0.5 * (w0 - s.poly_width), 1e-30)
+        e_i = np.minimum(np.clip(mono[None, :] - s.poly_width[:, None], 0.0, None) / 2.0 * share[:, None],
+                         0.95 * mono[None, :] / 2.0)
+        caps = 2.0 * n_a * np.mean(np.pi * e_i**2 * (1.5 * mono[None, :] - e_i) / 3.0, axis=1)
+    else:
+        caps = 2.0 * s.n_wall * np.pi * e**2 * (3.0 * r - e) / 3.0
     solid = n_a * volume - caps
     s.porosity = np.clip(1.0 - solid / width, 0.05, 0.95)
     for m, params in active:
         m.fast_pore(s, params)
     phi = s.porosity
-    k = (scales.get("conductivity_scale", 1.0) * s.k_factor * s.sauter**2 * phi**3
-         / (KOZENY_CARMAN * (1.0 - phi) ** 2))
+    # Kozeny with the hydraulic radius of the pore space between the faces: pore volume over wetted area,
+    # the grains' (specific surface 6/d_s) and both faces' - far from the faces this is Carman's
+    # d^2 phi^3 / (180 (1 - phi)^2); a thin pack also feels the faces (an empty slit tends to w^2/15)
+    wetted = 6.0 * (1.0 - phi) * width / s.sauter + 2.0
+    hydraulic_radius = phi * width / wetted
+    k = scales.get("conductivity_scale", 1.0) * s.k_factor * phi * hydraulic_radius**2 / (KOZENY_CARMAN / 36.0)
     plate = 2.0 * p * case.plates.thickness / s.rock_E
     return Prediction(pressure=p, time=t, width=width, initial_width=float(w0), embedment=np.asarray(s.embedment),
                       conductivity=k * width, permeability=k, porosity=phi, crushed=np.asarray(s.crushed),

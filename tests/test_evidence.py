@@ -42,13 +42,19 @@ def test_no_hidden_effect_gives_a_null_verdict(tmp_path):
 
 
 def test_an_unseparable_design_reports_the_ambiguity_and_the_deciding_measurement(tmp_path):
-    study = synth.make_study(tmp_path, "softening", seed=3, kind="ambiguous")
-    result = diagnose.diagnose(study)
-    assert result["verdict"] is None
-    assert set(result["ambiguous"]["candidates"]) == {"softening", "creep"}
-    experiment = result["ambiguous"]["experiment"]
-    assert experiment["time_h"] == 0.0  # measuring right after loading separates them
-    assert experiment["separation_sigma"] > 2.0
+    # one soak time, conductivity only, every point after 50 h at two pressures: creep can mimic softening
+    ambiguous = 0
+    for seed in range(5):
+        study = synth.make_study(tmp_path / str(seed), "softening", seed=seed, kind="ambiguous")
+        result = diagnose.diagnose(study)
+        assert result["verdict"] in (None, "softening")  # never the wrong one
+        if result["verdict"] is None:
+            ambiguous += 1
+            assert set(result["ambiguous"]["candidates"]) == {"softening", "creep"}
+            experiment = result["ambiguous"]["experiment"]
+            assert experiment["time_h"] == 0.0  # measuring right after loading separates them
+            assert experiment["separation_sigma"] > 2.0
+    assert ambiguous >= 3
 
 
 def test_compare_locates_the_failure_and_writes_a_self_contained_report(tmp_path):

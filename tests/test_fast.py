@@ -61,8 +61,27 @@ def test_kozeny_carman_on_the_unloaded_monolayer():
     pred = fast.predict(c, pressures=[0.2e6])
     phi = 1 - c.concentration.coverage * 2 / 3  # spheres of d on a face area fraction c, aperture d
     assert pred.porosity[0] == pytest.approx(phi, rel=1e-3)
-    k = 0.6e-3**2 * phi**3 / (fast.KOZENY_CARMAN * (1 - phi) ** 2)
-    assert pred.permeability[0] == pytest.approx(k, rel=1e-2)
+    # hydraulic radius: pore volume over wetted area per face area, grains 6 (1 - phi) w / d and both faces 2
+    d = 0.6e-3
+    r_h = phi * d / (6 * (1 - phi) + 2)
+    assert pred.permeability[0] == pytest.approx(phi * r_h**2 * 36 / fast.KOZENY_CARMAN, rel=1e-2)
+
+
+def test_far_from_the_faces_the_permeability_is_carmans():
+    # without the faces' area, phi R_h^2 / 5 with R_h = phi d / (6 (1 - phi)) is d^2 phi^3 / (180 (1 - phi)^2)
+    d, phi = 0.6e-3, 0.4
+    r_h = phi * d / (6 * (1 - phi))
+    assert phi * r_h**2 * 36 / fast.KOZENY_CARMAN == pytest.approx(d**2 * phi**3 / (180 * (1 - phi) ** 2), rel=1e-12)
+
+
+def test_polydisperse_monolayer_is_carried_by_its_tallest_grains():
+    c = _case(plates={"length_x": "10 mm", "length_y": "10 mm"})
+    pred = fast.predict(c)
+    d_max = c.size_distribution.d_max
+    assert 0.9 * d_max < pred.initial_width <= d_max
+    # more load per carrying grain than if every grain touched both faces: more closure than the Sauter
+    mono = fast.predict(_case(proppant={"type": "ceramic", "diameter": "0.66 mm"}))
+    assert (pred.initial_width - pred.width[-1]) > 1.5 * (mono.initial_width - mono.width[-1])
 
 
 def _with(case, name, time_h=None, **params):

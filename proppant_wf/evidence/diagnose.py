@@ -23,7 +23,7 @@ from .measurements import Study
 
 BIC_THRESHOLD = -10.0
 P_THRESHOLD = 1e-3
-AMBIGUITY = 4.0
+AMBIGUITY = 10.0
 
 
 def diagnose(study: Study, candidates: list[str] | None = None) -> dict[str, Any]:

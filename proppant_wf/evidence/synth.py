@@ -41,9 +41,9 @@ def design(kind: str = "default") -> list[dict[str, Any]]:
     """Series of a design: name, overrides, conditions, pressures (MPa), time_h, measured quantities."""
     p, zeros = PRESSURES_MPA, [0.0] * len(PRESSURES_MPA)
     if kind == "ambiguous":
-        # one soak time, every point after 50 h: softening and creep look alike (conductivity only)
+        # one soak time, one closure pressure, every point after 50 h: softening and creep look alike
         return [{"name": "ceramic_21d_50h", "overrides": {}, "conditions": {"soak_time": "21 d"},
-                 "pressures": p, "time_h": [50.0] * len(p), "measure": ("conductivity",)}]
+                 "pressures": [27.6, 41.4, 27.6, 41.4], "time_h": [50.0] * 4, "measure": ("conductivity",)}]
     hold_p = [20.7, 20.7, 20.7, 41.4, 41.4, 41.4]
     return [
         {"name": "ceramic_2h", "overrides": {}, "conditions": {"soak_time": "2 h"}, "pressures": p, "time_h": zeros},
