@@ -15,7 +15,7 @@ extras="${PWF_EXTRAS:-solvers}"
 say() { printf '[install] %s\n' "$*" >&2; }
 
 # --- system packages --------------------------------------------------------------------------
-apt_packages=(liggghts openmpi-bin gcc g++ make ${PWF_APT_EXTRA:-})
+apt_packages=(liggghts openmpi-bin openfoam gcc g++ make ${PWF_APT_EXTRA:-})
 missing=()
 for p in "${apt_packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -8,5 +8,7 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 PWF_EXTRAS="solvers,test" PWF_APT_EXTRA="slurmctld slurmd slurm-client munge" bash "$here/scripts/install.sh"
 venv="${PWF_VENV:-$here/.venv}"
 cd "$here"
+# pystencils caches its compiled kernels by a hash that depends on the hash seed: fix it so they are reused
+export PYTHONHASHSEED=0
 "$venv/bin/ruff" check proppant_wf tests bench
 exec "$venv/bin/python" -m pytest -q "$@"

@@ -1,0 +1,1160 @@
+"""Lattice-Boltzmann permeability stage (D3Q19 TRT with lbmpy/pystencils).
+
+Physics and conventions (paper "LB Method", Eqs. 6-7):
+
+* D3Q19, two-relaxation-time (TRT) collision with a fixed magic parameter ``Lambda``, so the computed
+  permeability does not depend on ``tau`` (the viscosity); incompressible, zero-centred PDFs.
+* Flow is driven by a uniform body force ``F`` (Guo forcing) acting on the fluid along x, y (or z when z is
+  periodic). A body force on the fluid is equivalent to a mean pressure gradient ``-dp/dx = F``.
+* Solid voxels and the plates are no-slip walls with halfway bounce-back. x and y are periodic. With
+  ``z_boundary="walls"`` (the default) the plates are the z *ghost layers*: every one of the ``nz`` mask
+  layers is part of the domain and the walls sit half a voxel outside the first and last layer, so a channel
+  of ``nz`` fluid layers has aperture ``h = nz`` voxels exactly. Plate material inside the mask (deformed,
+  embedded plates from :func:`proppant_wf.stages.voxelize.solid_mask`) is ordinary solid voxels.
+  ``z_boundary="periodic"`` makes z periodic too (validation against periodic sphere arrays).
+* Darcy (Eq. 7): ``v = <u>`` averaged over the WHOLE grid (solid voxels count with zero velocity), and
+  ``k = mu <u> / F`` in lattice units (``rho = 1``), times ``voxel**2`` for m^2. The permeability therefore
+  refers to the full grid height ``nz * voxel``; conductivity is ``k * nz * voxel``.
+* With Guo forcing the PDFs stored after a step are post-collision; their first moment exceeds the physical
+  velocity by ``F/2`` (lbmpy's own getter adds another ``F/2``): the velocity used here is ``j - F/2``.
+
+File contract of ``python -m proppant_wf.stages.flow_lbm STAGE_DIR``:
+
+* reads ``STAGE_DIR/mask.npy`` (bool ``(nx, ny, nz)``, ``True`` = solid) and ``STAGE_DIR/flow_input.json``
+  (``voxel`` m, ``directions``, ``tau``, ``tolerance``, ``check_interval``, ``max_steps``, ``dtype``,
+  ``viscosity`` Pa s, optional ``warm_start``; see :func:`read_flow_input`);
+* writes ``STAGE_DIR/flow_output.json`` and ``STAGE_DIR/velocity_<dir>.npz`` atomically, logs to
+  ``STAGE_DIR/flow_lbm.log``.
+
+Kernels are compiled once per (dtype, target, threads) and cached on disk under ``$XDG_CACHE_HOME``
+(defaulted to ``~/.cache/proppant_wf``) by pystencils.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+# pystencils reads its cache directory when it is imported: set the default before any import of it.
+os.environ.setdefault("XDG_CACHE_HOME", str(Path.home() / ".cache" / "proppant_wf"))
+
+import json  # noqa: E402
+import logging  # noqa: E402
+import math  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+import warnings  # noqa: E402
+from collections.abc import Mapping, Sequence  # noqa: E402
+from dataclasses import asdict, dataclass, field  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+__all__ = [
+    "FlowSettings",
+    "PermeabilityResult",
+    "FlowStageError",
+    "FlowInputError",
+    "LBMFlowSolver",
+    "permeability",
+    "read_flow_input",
+    "run_flow_stage",
+    "run_stage",
+    "cpu_vector_target",
+    "gpu_available",
+    "hydraulic_diameter",
+    "main",
+]
+
+log = logging.getLogger("proppant_wf.flow_lbm")
+
+DIRECTIONS = {"x": 0, "y": 1, "z": 2}
+MASK_FILE = "mask.npy"
+INPUT_FILE = "flow_input.json"
+OUTPUT_FILE = "flow_output.json"
+LOG_FILE = "flow_lbm.log"
+_SRC, _DST = "pdfs_src", "pdfs_dst"
+
+
+class FlowStageError(RuntimeError):
+    """The flow stage failed; the message names the log file to read."""
+
+
+class FlowInputError(ValueError):
+    """A stage input (``mask.npy``, ``flow_input.json``) is missing or wrong; the message names the key."""
+
+
+# --------------------------------------------------------------------------------------------- settings
+
+
+@dataclass
+class FlowSettings:
+    """Numerical settings of one permeability computation (lattice units unless stated)."""
+
+    tau: float = 1.5
+    """Relaxation time of the even (viscous) moments; ``nu = (tau - 1/2) / 3``. 1.5 converges ~2x faster
+    than 1.0 and gives the same TRT permeability."""
+    magic: float = 3.0 / 16.0
+    """TRT magic parameter ``Lambda = (tau_e - 1/2)(tau_o - 1/2)``; a fixed Lambda makes k independent of
+    tau. With 3/16 (default) plane Poiseuille gives ``k = h^2/12 (1 + 1/(2 h^2))``; 1/8 makes it exact with
+    this (Guo) forcing but lowers sphere-array k by ~1.5 % at 20 voxels per diameter."""
+    tolerance: float = 1e-5
+    """Stop when the relative change of the mean velocity over one check interval is below this, twice."""
+    check_interval: int = 100
+    """Steps between convergence checks (rounded up to an even number)."""
+    max_steps: int = 200_000
+    dtype: str = "float64"
+    """``"float64"`` or ``"float32"`` PDFs and arithmetic."""
+    z_boundary: str = "walls"
+    """``"walls"``: no-slip plates in the z ghost layers; ``"periodic"``: z periodic."""
+    force: float | None = None
+    """Body force per fluid volume (lattice units); ``None`` picks one giving a pore Reynolds number
+    near ``reynolds_target`` (results do not depend on it in the Darcy regime)."""
+    reynolds_target: float = 0.01
+    pin_steps: int = 20
+    """Warm starts only: steps with the velocity held at the initial field, so that pressure and stresses
+    settle before the free run (counted in ``steps``)."""
+    threads: int | None = None
+    """OpenMP threads on CPU; ``None``: ``$OMP_NUM_THREADS`` or the cores this process may use."""
+    target: str = "auto"
+    """``"cpu"``, ``"gpu"`` (lbmpy CUDA target through cupy) or ``"auto"`` (GPU if usable, else CPU)."""
+    viscosity: float = 1.0e-3
+    """Dynamic viscosity of the fluid, Pa s (only for the SI velocity scale; k does not depend on it)."""
+    density: float = 1000.0
+    """Fluid density, kg/m^3 (only for the SI velocity scale)."""
+
+    def __post_init__(self) -> None:
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
+        if self.z_boundary not in ("walls", "periodic"):
+            raise ValueError(f"z_boundary must be 'walls' or 'periodic', got {self.z_boundary!r}")
+        if self.target not in ("auto", "cpu", "gpu"):
+            raise ValueError(f"target must be 'auto', 'cpu' or 'gpu', got {self.target!r}")
+        if not self.tau > 0.5:
+            raise ValueError(f"tau must exceed 0.5, got {self.tau!r}")
+        if not self.magic > 0:
+            raise ValueError(f"magic parameter must be positive, got {self.magic!r}")
+        if self.check_interval < 2 or self.max_steps < 2:
+            raise ValueError("check_interval and max_steps must be at least 2")
+        if self.tolerance <= 0:
+            raise ValueError("tolerance must be positive")
+        self.check_interval += self.check_interval % 2  # the two-step ping-pong loop runs in pairs
+
+    @property
+    def nu(self) -> float:
+        """Lattice kinematic viscosity ``(tau - 1/2) / 3``."""
+        return (self.tau - 0.5) / 3.0
+
+    @property
+    def omega_even(self) -> float:
+        return 1.0 / self.tau
+
+    @property
+    def omega_odd(self) -> float:
+        # Lambda = (1/w_e - 1/2)(1/w_o - 1/2)
+        return 1.0 / (self.magic / (self.tau - 0.5) + 0.5)
+
+
+@dataclass
+class PermeabilityResult:
+    """Permeability along one direction, with the diagnostics of the run."""
+
+    direction: str
+    permeability_m2: float
+    permeability_voxel2: float
+    porosity: float
+    reynolds: float
+    """Pore Reynolds number ``U_pore d_h / nu`` (``U_pore = <u> / porosity``, ``d_h = 4 V_pore / S_wet``)."""
+    reynolds_k: float
+    """Permeability Reynolds number ``<u> sqrt(k) / nu``."""
+    mach: float
+    """Largest local velocity over the lattice speed of sound."""
+    steps: int
+    converged: bool
+    relative_change: float
+    """Relative change of the mean velocity over the last check interval."""
+    wall_s: float
+    """Seconds spent time stepping, warm-start initialisation included (setup and compilation excluded)."""
+    setup_s: float
+    mlups: float
+    """Million lattice-cell updates per second over all ``nx*ny*nz`` cells (free time stepping)."""
+    force_lattice: float
+    mean_velocity_lattice: float
+    hydraulic_diameter_voxel: float
+    tau: float
+    magic: float
+    dtype: str
+    target: str
+    threads: int
+    voxel_m: float
+    shape: tuple[int, int, int]
+    z_boundary: str
+    warm_start: bool
+    pressure_gradient_pa_per_m: float
+    """The mean pressure gradient the body force stands for, in SI with ``viscosity`` and ``density``."""
+    mean_velocity_m_per_s: float
+    velocity: np.ndarray | None = field(default=None, repr=False)
+    """Converged velocity ``(nx, ny, nz, 3)`` float32, lattice units, zero in solids (for warm starts)."""
+    density_deviation: np.ndarray | None = field(default=None, repr=False)
+    """Converged ``rho - 1`` ``(nx, ny, nz)`` float32 (the pressure field; for warm starts)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (without the fields)."""
+        out = asdict(self)
+        out.pop("velocity")
+        out.pop("density_deviation")
+        out["shape"] = list(self.shape)
+        return out
+
+
+# --------------------------------------------------------------------------------------------- platform
+
+
+def cpu_vector_target() -> str | None:
+    """Name of the widest x86 SIMD pystencils target this CPU supports, from ``/proc/cpuinfo`` flags.
+
+    pystencils' ``CurrentCPU`` is not a vector target, and OpenMP without vectorization is slower on two
+    threads than one, so the target is named explicitly. Returns ``None`` when nothing suitable is found.
+    """
+    flags: set[str] = set()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+            for line in fh:
+                if line.startswith("flags"):
+                    flags.update(line.split(":", 1)[1].split())
+                    break
+    except OSError:
+        pass
+    if flags:
+        if "avx512f" in flags:
+            return "X86_AVX512"
+        if "avx2" in flags or "avx" in flags:
+            return "X86_AVX"
+        if "sse4_1" in flags:
+            return "X86_SSE"
+        return None
+    try:  # not Linux: ask pystencils
+        from pystencils import Target
+
+        vec = Target.available_vector_cpu_targets()
+        return vec[-1].name if vec else None
+    except Exception:  # pragma: no cover - platform dependent
+        return None
+
+
+def gpu_available() -> bool:
+    """True when cupy imports and sees at least one CUDA device."""
+    try:
+        import cupy
+
+        return cupy.cuda.runtime.getDeviceCount() > 0
+    except Exception:
+        return False
+
+
+def _default_threads() -> int:
+    env = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
+    if env.isdigit() and int(env) > 0:
+        return int(env)
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+# --------------------------------------------------------------------------------------------- kernels
+
+
+def _import_lbmpy() -> None:
+    """Import lbmpy and pystencils' boundary module without their side effect on logging: pyximport's
+    distutils run resets the *root* logger to WARNING, which would silence the application's INFO logs."""
+    root = logging.getLogger()
+    level = root.level
+    try:
+        import lbmpy  # noqa: F401
+        import pystencils.boundaries.createindexlist  # noqa: F401
+    finally:
+        root.setLevel(level)
+
+
+_KERNEL_CACHE: dict[tuple, Any] = {}
+
+
+def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | None) -> Any:
+    """D3Q19 TRT + Guo stream-collide kernel with symbolic ``omega_e, omega_o, F_x, F_y, F_z``.
+
+    Fields are generic-sized, so one compiled kernel (cached in memory and on disk) serves every grid.
+    """
+    key = (dtype, target_name, threads, vector)
+    if key in _KERNEL_CACHE:
+        return _KERNEL_CACHE[key]
+    _import_lbmpy()
+    import sympy as sp
+    from lbmpy import ForceModel, LBMConfig, LBMOptimisation, LBStencil, Method, Stencil, create_lb_function
+    from pystencils import CreateKernelConfig, Field, Target
+
+    omega_e, omega_o = sp.symbols("omega_e omega_o")
+    force = sp.symbols("F_x F_y F_z")
+    lbm_config = LBMConfig(stencil=LBStencil(Stencil.D3Q19), method=Method.TRT,
+                           relaxation_rates=[omega_e, omega_o], force_model=ForceModel.GUO, force=force,
+                           compressible=False, zero_centered=True, field_name=_SRC,
+                           temporary_field_name=_DST)
+    # Two generic fields with their own shape symbols (not lbmpy's default dst = src renamed, which share
+    # them): pystencils then emits the same wrapper code in every process (with a fixed PYTHONHASHSEED) and
+    # its on-disk kernel cache hits.
+    src, dst = (Field.create_generic(name, 3, index_shape=(19,), layout="fzyx", dtype=dtype)
+                for name in (_SRC, _DST))
+    lbm_opt = LBMOptimisation(symbolic_field=src, symbolic_temporary_field=dst)
+    if target_name == "gpu":
+        config = CreateKernelConfig(target=Target.CUDA, default_dtype=dtype)
+    else:
+        config = CreateKernelConfig(target=getattr(Target, vector) if vector else Target.GenericCPU,
+                                    default_dtype=dtype)
+        if threads > 1:
+            config.cpu.openmp.enable = True
+            config.cpu.openmp.num_threads = threads
+        if vector:
+            config.cpu.vectorize.enable = True
+            # fzyx layout: x is the unit-stride axis of every PDF array the data handling allocates
+            config.cpu.vectorize.assume_inner_stride_one = True
+    kernel = create_lb_function(lbm_config=lbm_config, lbm_optimisation=lbm_opt, config=config)
+    _KERNEL_CACHE[key] = kernel
+    return kernel
+
+
+# --------------------------------------------------------------------------------------------- geometry
+
+
+def hydraulic_diameter(mask: np.ndarray, z_boundary: str = "walls") -> float:
+    """``4 V_pore / S_wet`` in voxels, counting voxel faces between fluid and solid (and the z walls)."""
+    fluid = ~np.asarray(mask, dtype=bool)
+    n_fluid = int(np.count_nonzero(fluid))
+    if n_fluid == 0:
+        return 0.0
+    faces = 0
+    for axis in (0, 1):
+        faces += int(np.count_nonzero(fluid != np.roll(fluid, 1, axis=axis)))
+    if z_boundary == "periodic":
+        faces += int(np.count_nonzero(fluid != np.roll(fluid, 1, axis=2)))
+    else:
+        faces += int(np.count_nonzero(fluid[:, :, 1:] != fluid[:, :, :-1]))
+        faces += int(np.count_nonzero(fluid[:, :, 0])) + int(np.count_nonzero(fluid[:, :, -1]))
+    if faces == 0:  # fully periodic empty box: no walls at all
+        return float("inf")
+    return 4.0 * n_fluid / faces
+
+
+# --------------------------------------------------------------------------------------------- solver
+
+
+class LBMFlowSolver:
+    """One geometry on one lattice; :meth:`run` computes the permeability along a direction.
+
+    Building the solver allocates the PDFs, compiles (or loads) the kernels and sets up the bounce-back
+    index lists once, so both directions of a stage share them.
+    """
+
+    def __init__(self, mask: np.ndarray, voxel: float, settings: FlowSettings | None = None) -> None:
+        t0 = time.perf_counter()
+        self.settings = settings = settings or FlowSettings()
+        mask = np.asarray(mask)
+        if mask.ndim != 3:
+            raise ValueError(f"mask must be 3-D (nx, ny, nz), got shape {mask.shape}")
+        self.mask = mask.astype(bool, copy=False)
+        self.voxel = float(voxel)
+        if not self.voxel > 0:
+            raise ValueError(f"voxel must be positive, got {voxel!r}")
+        self.shape: tuple[int, int, int] = tuple(int(s) for s in self.mask.shape)  # type: ignore[assignment]
+        self.n_cells = int(np.prod(self.shape))
+        self.n_fluid = int(self.n_cells - np.count_nonzero(self.mask))
+        if self.n_fluid == 0:
+            raise ValueError("the mask has no fluid voxel")
+        self.porosity = self.n_fluid / self.n_cells
+        self.d_h = hydraulic_diameter(self.mask, settings.z_boundary)
+
+        use_gpu = settings.target == "gpu" or (settings.target == "auto" and gpu_available())
+        if settings.target == "gpu" and not gpu_available():
+            raise RuntimeError("target 'gpu' requested but cupy finds no CUDA device")
+        self.target_name = "gpu" if use_gpu else "cpu"
+        self.threads = 1 if use_gpu else int(settings.threads or _default_threads())
+        self.vector = None if use_gpu else cpu_vector_target()
+
+        _import_lbmpy()
+        import pystencils as ps
+        from lbmpy.boundaries import NoSlip
+        from lbmpy.boundaries.boundaryhandling import LatticeBoltzmannBoundaryHandling
+
+        self._ps_target = ps.Target.CUDA if use_gpu else ps.Target.CPU
+        if use_gpu:
+            import cupy
+
+            self.xp = cupy
+        else:
+            self.xp = np
+        with warnings.catch_warnings():
+            # lbmpy 2.0 passes deprecated pystencils options internally; the warnings are not ours to fix
+            warnings.simplefilter("ignore", FutureWarning)
+            warnings.simplefilter("ignore", UserWarning)
+            warnings.simplefilter("ignore", DeprecationWarning)
+            self.kernel = _build_lb_kernel(settings.dtype, self.target_name, self.threads, self.vector)
+            self.method = self.kernel.method
+            periodic_z = settings.z_boundary == "periodic"
+            dh = ps.create_data_handling(self.shape, periodicity=(True, True, periodic_z),
+                                         default_ghost_layers=1, default_target=self._ps_target)
+            align = 64 if self.vector else False
+            q = self.method.stencil.Q
+            dh.add_array(_SRC, values_per_cell=q, dtype=settings.dtype, layout="fzyx", alignment=align,
+                         cpu=True, gpu=use_gpu)
+            dh.add_array(_DST, values_per_cell=q, dtype=settings.dtype, layout="fzyx", alignment=align,
+                         cpu=not use_gpu, gpu=use_gpu)
+            self.dh = dh
+            # A boundary handler of our own with OpenMP on: LatticeBoltzmannStep never threads it.
+            self.boundary = LatticeBoltzmannBoundaryHandling(
+                self.method, dh, _SRC, name="noslip", target=self._ps_target,
+                openmp=(self.threads if self.threads > 1 else False), default_dtype=settings.dtype)
+            # Flags for the whole array including ghost layers: solids wrap around periodically in x, y
+            # (and z when periodic); with plates the z ghost layers are solid.
+            z_pad = "wrap" if periodic_z else "constant"
+            padded = np.pad(self.mask, ((1, 1), (1, 1), (0, 0)), mode="wrap")
+            padded = np.pad(padded, ((0, 0), (0, 0), (1, 1)), mode=z_pad,
+                            **({} if periodic_z else {"constant_values": True}))
+
+            def solid_at(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+                # the one block spans the whole array, ghost layers included: the padded mask as it is
+                if np.broadcast_shapes(x.shape, y.shape, z.shape) == padded.shape and \
+                        x.flat[0] == y.flat[0] == z.flat[0] == -0.5:
+                    return padded
+                # midpoints of cell i are i + 0.5 (ghost cell -1 at -0.5): padded index = floor(x + 0.5)
+                ix = np.floor(x + 0.5).astype(np.intp)
+                iy = np.floor(y + 0.5).astype(np.intp)
+                iz = np.floor(z + 0.5).astype(np.intp)
+                return padded[ix, iy, iz]
+
+            self.boundary.set_boundary(NoSlip(), mask_callback=solid_at)
+            self.boundary.prepare()
+        self.stencil = np.array(self.method.stencil, dtype=np.int64)
+        if use_gpu:
+            self._sync_src = dh.synchronization_function([_SRC], "D3Q19", self._ps_target)
+            self._sync_dst = dh.synchronization_function([_DST], "D3Q19", self._ps_target)
+        else:
+            self._sync_src = self._restricted_sync(_SRC)
+            self._sync_dst = self._restricted_sync(_DST)
+        self._solid_dev = self.xp.asarray(self.mask)
+        self.setup_s = time.perf_counter() - t0
+        log.info("LB setup %s on %s: %d threads, vector %s, dtype %s, porosity %.4f, d_h %.2f voxels, %.1f s",
+                 self.shape, self.target_name, self.threads, self.vector, settings.dtype, self.porosity,
+                 self.d_h, self.setup_s)
+
+    def _restricted_sync(self, name: str) -> Any:
+        """Periodic ghost-layer copy of only the PDFs that the pull-streaming kernel reads there.
+
+        pystencils' CPU sync copies all 19 values of every ghost cell (its ``stencil_restricted`` is ignored
+        on CPU); a ghost cell at offset ``o`` is only read along directions ``c`` with ``c_d = -o_d`` for
+        every ``o_d != 0``, i.e. 5 of 19 on a face and 1 on an edge, which cuts the copy ~4x.
+        """
+        import itertools
+
+        periodic = (True, True, self.settings.z_boundary == "periodic")
+        copies: list[tuple[tuple, tuple]] = []
+        for o in itertools.product((-1, 0, 1), repeat=3):
+            if not any(o) or any(od and not per for od, per in zip(o, periodic, strict=True)):
+                continue
+            dst, src = [], []
+            for od, n in zip(o, self.shape, strict=True):
+                if od < 0:
+                    dst.append(0)
+                    src.append(n)
+                elif od > 0:
+                    dst.append(n + 1)
+                    src.append(1)
+                else:
+                    dst.append(slice(1, n + 1))
+                    src.append(slice(1, n + 1))
+            for i, c in enumerate(self.stencil):
+                if all(c[d] == -o[d] for d in range(3) if o[d]):
+                    copies.append(((*dst, i), (*src, i)))
+        arrays = self.dh.cpu_arrays
+
+        def sync() -> None:
+            arr = arrays[name]
+            for dst_idx, src_idx in copies:
+                arr[dst_idx] = arr[src_idx]
+
+        return sync
+
+    # -- arrays -----------------------------------------------------------------------------------------
+
+    def _pdfs(self) -> Any:
+        """The PDF array holding the latest post-collision state (after an even number of steps)."""
+        arrays = self.dh.gpu_arrays if self.target_name == "gpu" else self.dh.cpu_arrays
+        return arrays[_SRC]
+
+    def _inner(self, arr: Any) -> Any:
+        return arr[1:-1, 1:-1, 1:-1, :]
+
+    def _momentum(self, component: int) -> Any:
+        """First moment ``sum_i c_i f_i`` along one axis in every inner cell (float64)."""
+        xp = self.xp
+        f = self._inner(self._pdfs())
+        j = xp.zeros(self.shape, dtype=np.float64)
+        for i, c in enumerate(self.stencil[:, component]):
+            if c > 0:
+                j += f[..., i]
+            elif c < 0:
+                j -= f[..., i]
+        return j
+
+    def _mean_velocity(self, component: int, force: float) -> float:
+        """Whole-grid mean of the physical velocity (``j - F/2`` in fluid, 0 in solid)."""
+        j = self._momentum(component)
+        j -= 0.5 * force
+        j[self._solid_dev] = 0.0
+        return float(j.sum()) / self.n_cells
+
+    def velocity_field(self, force: Sequence[float]) -> np.ndarray:
+        """Physical velocity ``(nx, ny, nz, 3)`` float32 in lattice units, zero in solids."""
+        out = np.zeros(self.shape + (3,), dtype=np.float32)
+        for d in range(3):
+            j = self._momentum(d)
+            j -= 0.5 * force[d]
+            j[self._solid_dev] = 0.0
+            out[..., d] = j.get() if hasattr(j, "get") else j
+        return out
+
+    def density_deviation(self) -> np.ndarray:
+        """``rho - 1`` (lattice pressure ``c_s^2 (rho - 1)``) ``(nx, ny, nz)`` float32, zero in solids."""
+        f = self._inner(self._pdfs())
+        drho = self.xp.zeros(self.shape, dtype=np.float64)
+        for i in range(f.shape[-1]):
+            drho += f[..., i]
+        drho[self._solid_dev] = 0.0
+        out = drho.get() if hasattr(drho, "get") else drho
+        return out.astype(np.float32)
+
+    def set_equilibrium(self, velocity: np.ndarray | None, force: Sequence[float] = (0.0, 0.0, 0.0),
+                        density_deviation: np.ndarray | None = None, nonequilibrium: bool = True) -> None:
+        """Initialise the PDFs from a velocity field (lattice units), or at rest when it is ``None``.
+
+        The PDFs are set to lbmpy's equilibrium at ``(1 + density_deviation, u)``; the pressure field of a
+        previous solution (``density_deviation``, default 0) avoids the slow pressure transient a uniform
+        density starts. With ``nonequilibrium`` the viscous-stress part of the PDFs is added from the strain
+        rate (Chapman-Enskog, ``f_neq = -3 tau w_i Q_i : grad u``, one-sided towards walls that sit half a
+        voxel away). The stored PDFs are post-collision, whose momentum is ``u + F/2``. Solid cells get zero.
+        """
+        xp = self.xp
+        arr = self._pdfs()
+        arr[...] = 0.0  # zero-centred storage: 0 is the rest state
+        if velocity is None:
+            return
+        u = xp.asarray(velocity, dtype=np.float64).copy()
+        if u.shape != self.shape + (3,):
+            raise ValueError(f"initial velocity has shape {u.shape}, expected {self.shape + (3,)}")
+        u[self._solid_dev] = 0.0
+        fl = ~self._solid_dev
+        drho: Any = 0.0
+        if density_deviation is not None:
+            drho = xp.asarray(density_deviation, dtype=np.float64).copy()
+            if drho.shape != self.shape:
+                raise ValueError(f"initial density has shape {drho.shape}, expected {self.shape}")
+            drho[self._solid_dev] = 0.0
+        f = self._inner(arr)
+        j = [u[..., d] + 0.5 * force[d] * fl if force[d] else u[..., d] for d in range(3)]
+        for i, term in enumerate(self._equilibrium_terms()):
+            f[..., i] = term(drho, *j)
+        del j
+        if nonequilibrium:
+            self._add_nonequilibrium(f, u)
+
+    def _shift(self, a: Any, axis: int, step: int, fill: Any) -> Any:
+        """``a`` at the neighbour ``+step`` along ``axis``: periodic, or ``fill`` beyond the z plates."""
+        xp = self.xp
+        if axis < 2 or self.settings.z_boundary == "periodic":
+            return xp.roll(a, -step, axis=axis)
+        out = xp.empty_like(a)
+        if step > 0:
+            out[:, :, :-1] = a[:, :, 1:]
+            out[:, :, -1] = fill
+        else:
+            out[:, :, 1:] = a[:, :, :-1]
+            out[:, :, 0] = fill
+        return out
+
+    def _add_nonequilibrium(self, f: Any, u: Any) -> None:
+        """Add the post-collision viscous non-equilibrium ``(1 - omega_e) f_neq`` of the velocity ``u``."""
+        xp = self.xp
+        s = self.settings
+        fluid = ~self._solid_dev
+        weights = [float(w) for w in self.method.weights]
+        coeff = -3.0 * s.tau * (1.0 - s.omega_even)
+        for alpha in range(3):
+            fp = self._shift(fluid, alpha, 1, False)
+            fm = self._shift(fluid, alpha, -1, False)
+            for beta in range(3):
+                ub = u[..., beta]
+                # one-sided differences towards a wall half a voxel away (u = 0 there)
+                d_plus = xp.where(fp, self._shift(ub, alpha, 1, 0.0) - ub, -2.0 * ub)
+                d_minus = xp.where(fm, ub - self._shift(ub, alpha, -1, 0.0), 2.0 * ub)
+                grad = 0.5 * (d_plus + d_minus)
+                grad[self._solid_dev] = 0.0
+                del d_plus, d_minus
+                for i, c in enumerate(self.stencil):
+                    q = c[alpha] * c[beta] - (1.0 / 3.0 if alpha == beta else 0.0)
+                    if q:
+                        f[..., i] += (coeff * weights[i] * q) * grad
+
+    def _pin_velocity(self, sequences: list[list[tuple[Any, dict]]], target: Any, pairs: int) -> None:
+        """Mei et al. (2006)-style consistent initialisation: step while resetting the momentum of fluid
+        cells to ``target`` after each step pair, so pressure and stresses adapt to the given velocity
+        without the slow mean-flow mode being excited. ``target`` is the post-collision momentum."""
+        weights = [3.0 * float(w) for w in self.method.weights]
+        for _ in range(pairs):
+            self._advance(sequences, 2)
+            f = self._inner(self._pdfs())
+            dj = [target[..., d] - self._momentum(d) for d in range(3)]
+            for d in range(3):
+                dj[d][self._solid_dev] = 0.0
+            # f_i += 3 w_i c_i . dj changes the first moment by dj and leaves density and stresses alone
+            for i, c in enumerate(self.stencil):
+                if c.any():
+                    f[..., i] += weights[i] * (c[0] * dj[0] + c[1] * dj[1] + c[2] * dj[2])
+
+    def _equilibrium_terms(self) -> list[Any]:
+        """lbmpy's own (zero-centred, incompressible) equilibrium per direction as numpy callables
+        ``f_i(delta_rho, u_x, u_y, u_z)``: its D3Q19 moment-based equilibrium is not the textbook one."""
+        import sympy as sp
+
+        rho = self.method.zeroth_order_equilibrium_moment_symbol
+        u = self.method.first_order_equilibrium_moment_symbols
+        terms = self.method.get_equilibrium_terms()
+        return [sp.lambdify((rho, *u), terms[i], modules="numpy") for i in range(len(terms))]
+
+    # -- time stepping ----------------------------------------------------------------------------------
+
+    def _build_calls(self, params: dict[str, float]) -> list[list[tuple[Any, dict]]]:
+        """Two fixed step sequences (src->dst, dst->src) with bound arrays, like pystencils' TimeLoop."""
+
+        class _Collect:
+            def __init__(self) -> None:
+                self.calls: list[tuple[Any, dict]] = []
+
+            def add_call(self, func: Any, kwargs: dict) -> None:
+                self.calls.append((func, kwargs))
+
+        gpu = self.target_name == "gpu"
+        sequences = []
+        for t in range(2):
+            col = _Collect()
+            col.add_call(self._sync_src if t == 0 else self._sync_dst, {})
+            self.boundary.add_fixed_steps(col)
+            col.add_call(self.kernel, self.dh.get_kernel_kwargs(self.kernel, **params)[0])
+            sequences.append(col.calls)
+            self.dh.swap(_SRC, _DST, gpu)
+        return sequences
+
+    def _advance(self, sequences: list[list[tuple[Any, dict]]], steps: int) -> None:
+        for _ in range(steps // 2):
+            for seq in sequences:
+                for func, kwargs in seq:
+                    func(**kwargs)
+
+    def _sync_device(self) -> None:
+        if self.target_name == "gpu":
+            import cupy
+
+            cupy.cuda.runtime.deviceSynchronize()
+
+    def auto_force(self) -> float:
+        """Body force giving a pore Reynolds number near ``reynolds_target`` for a Poiseuille-like pore of
+        hydraulic diameter ``d_h``: ``U ~ F d_h^2 / (32 nu)`` (tube), ``Re = U d_h / nu``."""
+        s = self.settings
+        d_h = min(self.d_h, 2.0 * max(self.shape))  # an empty periodic box has d_h = inf
+        return s.reynolds_target * 32.0 * s.nu**2 / d_h**3
+
+    def run(self, direction: str = "x", initial_velocity: np.ndarray | None = None,
+            keep_velocity: bool = True, initial_density: np.ndarray | None = None) -> PermeabilityResult:
+        """Time-step to steady state under a body force along ``direction`` and return the permeability.
+
+        Args:
+            direction: ``"x"``, ``"y"`` (or ``"z"`` with periodic z).
+            initial_velocity: warm start, ``(nx, ny, nz, 3)`` lattice velocity obtained under the same force,
+                tau and magic parameter (see :func:`load_warm_start`, which rescales it).
+            keep_velocity: attach the converged velocity (and density) fields to the result.
+            initial_density: optional warm-start ``rho - 1`` ``(nx, ny, nz)`` under the same force.
+        """
+        s = self.settings
+        if direction not in DIRECTIONS:
+            raise ValueError(f"direction must be one of x, y, z, got {direction!r}")
+        axis = DIRECTIONS[direction]
+        if axis == 2 and s.z_boundary == "walls":
+            raise ValueError("no flow along z between no-slip plates: use z_boundary='periodic'")
+        force = float(s.force) if s.force is not None else self.auto_force()
+        fvec = [0.0, 0.0, 0.0]
+        fvec[axis] = force
+        params = {"omega_e": s.omega_even, "omega_o": s.omega_odd,
+                  "F_x": fvec[0], "F_y": fvec[1], "F_z": fvec[2]}
+        self.set_equilibrium(initial_velocity, fvec, initial_density)
+        sequences = self._build_calls(params)
+        steps = 0
+        t_pin = time.perf_counter()
+        if initial_velocity is not None and s.pin_steps > 0:
+            target = self.xp.asarray(initial_velocity, dtype=np.float64).copy()
+            target[self._solid_dev] = 0.0
+            target[..., axis] += 0.5 * force * (~self._solid_dev)
+            pairs = (s.pin_steps + 1) // 2
+            self._pin_velocity(sequences, target, pairs)
+            steps = 2 * pairs
+            del target
+        self._sync_device()
+        t_pin = time.perf_counter() - t_pin
+        pin_steps = steps
+
+        below, prev = 0, None
+        rel = float("inf")
+        converged = False
+        u_mean = 0.0
+        t_loop = 0.0
+        if initial_velocity is not None:
+            prev = self._mean_velocity(axis, force)
+        while steps < s.max_steps:
+            n = min(s.check_interval, s.max_steps - steps)
+            n += n % 2
+            t0 = time.perf_counter()
+            self._advance(sequences, n)
+            self._sync_device()
+            t_loop += time.perf_counter() - t0
+            steps += n
+            u_mean = self._mean_velocity(axis, force)
+            if not math.isfinite(u_mean):
+                raise FloatingPointError(f"LB run along {direction} diverged at step {steps} "
+                                         f"(tau {s.tau}, force {force:.3e})")
+            if prev is not None:
+                rel = abs(u_mean - prev) / max(abs(u_mean), 1e-300)
+                below = below + 1 if rel < s.tolerance else 0
+            prev = u_mean
+            log.info("%s step %7d  <u> %.8e  rel. change %.3e  %.1f MLUPS", direction, steps, u_mean, rel,
+                     self.n_cells * (steps - pin_steps) / max(t_loop, 1e-12) / 1e6)
+            if below >= 2:
+                converged = True
+                break
+
+        k_lu = s.nu * u_mean / force  # Darcy with rho = 1: mu = nu
+        vel = self.velocity_field(fvec)
+        umax = float(np.sqrt(np.einsum("...i,...i->...", vel, vel).max()))
+        u_pore = u_mean / self.porosity
+        d_h = self.d_h if math.isfinite(self.d_h) else float(min(self.shape))
+        dt = s.nu * self.voxel**2 / (s.viscosity / s.density)  # lattice time step in s
+        result = PermeabilityResult(
+            direction=direction,
+            permeability_m2=k_lu * self.voxel**2,
+            permeability_voxel2=k_lu,
+            porosity=self.porosity,
+            reynolds=abs(u_pore) * d_h / s.nu,
+            reynolds_k=abs(u_mean) * math.sqrt(max(k_lu, 0.0)) / s.nu,
+            mach=umax * math.sqrt(3.0),
+            steps=steps,
+            converged=converged,
+            relative_change=rel,
+            wall_s=t_loop + t_pin,
+            setup_s=self.setup_s,
+            mlups=self.n_cells * (steps - pin_steps) / max(t_loop, 1e-12) / 1e6,
+            force_lattice=force,
+            mean_velocity_lattice=u_mean,
+            hydraulic_diameter_voxel=d_h,
+            tau=s.tau,
+            magic=s.magic,
+            dtype=s.dtype,
+            target=self.target_name,
+            threads=self.threads,
+            voxel_m=self.voxel,
+            shape=self.shape,
+            z_boundary=s.z_boundary,
+            warm_start=initial_velocity is not None,
+            pressure_gradient_pa_per_m=force * s.density * self.voxel / dt**2,
+            mean_velocity_m_per_s=u_mean * self.voxel / dt,
+            velocity=vel if keep_velocity else None,
+            density_deviation=self.density_deviation() if keep_velocity else None,
+        )
+        level = logging.INFO if converged else logging.WARNING
+        log.log(level, "%s: k = %.6e m^2 (%.6g voxel^2), porosity %.4f, Re %.2e, %d steps, converged %s, "
+                "%.1f s, %.1f MLUPS", direction, result.permeability_m2, k_lu, self.porosity, result.reynolds,
+                steps, converged, t_loop, result.mlups)
+        if result.reynolds > 0.1:
+            log.warning("pore Reynolds number %.3g is not << 1: lower the force", result.reynolds)
+        return result
+
+
+def permeability(mask: np.ndarray, voxel: float, direction: str = "x", *,
+                 initial_velocity: np.ndarray | None = None, initial_density: np.ndarray | None = None,
+                 keep_velocity: bool = True, settings: FlowSettings | None = None,
+                 **options: Any) -> PermeabilityResult:
+    """Permeability (m^2) of a voxel mask along one direction, computed in-process.
+
+    Args:
+        mask: ``bool`` ``(nx, ny, nz)``, ``True`` = solid.
+        voxel: voxel edge, m.
+        direction: ``"x"`` or ``"y"`` (``"z"`` only with ``z_boundary="periodic"``).
+        initial_velocity: optional warm-start velocity (lattice units, same force/tau), zero in solids.
+        initial_density: optional warm-start ``rho - 1`` that goes with ``initial_velocity``.
+        keep_velocity: keep the converged velocity on the result (for a later warm start).
+        settings: a :class:`FlowSettings`; or give its fields as keyword ``options`` (``tau=1.5``, ...).
+    """
+    if settings is None:
+        settings = FlowSettings(**options)
+    elif options:
+        raise TypeError("give either settings or keyword options, not both")
+    solver = LBMFlowSolver(mask, voxel, settings)
+    return solver.run(direction, initial_velocity=initial_velocity, keep_velocity=keep_velocity,
+                      initial_density=initial_density)
+
+
+# --------------------------------------------------------------------------------------------- warm start
+
+
+def save_velocity(path: Path, result: PermeabilityResult, mask: np.ndarray) -> None:
+    """Write the converged velocity of ``result`` to ``path`` (npz) atomically, for warm starts."""
+    if result.velocity is None:
+        raise ValueError("the result carries no velocity field")
+    path = Path(path)
+    fd, tmp = _mkstemp_like_open(path)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            drho = result.density_deviation
+            extra = {} if drho is None else {"density_deviation": drho}
+            np.savez_compressed(fh, velocity=result.velocity, solid=np.asarray(mask, dtype=bool), **extra,
+                                force_lattice=result.force_lattice, tau=result.tau, magic=result.magic,
+                                voxel=result.voxel_m, direction=result.direction,
+                                permeability_voxel2=result.permeability_voxel2)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_warm_start(path: str | Path, mask: np.ndarray, settings: FlowSettings,
+                    force: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """Read a saved velocity (and density) and adapt them to a (possibly different) mask and force.
+
+    Stokes flow is linear: the velocity is scaled by ``(F / nu)_new / (F / nu)_old`` and the density
+    deviation (pressure) by ``F_new / F_old``. A grid of a different shape (the plates moved) is resampled
+    linearly; values in voxels that are solid now are zeroed.
+
+    Returns:
+        ``(velocity (nx, ny, nz, 3), density_deviation (nx, ny, nz) or None)``, lattice units.
+    """
+    with np.load(path, allow_pickle=False) as data:
+        vel = np.asarray(data["velocity"], dtype=np.float64)
+        drho = None
+        if "density_deviation" in data:
+            drho = np.asarray(data["density_deviation"], dtype=np.float64)
+        f_old = float(data["force_lattice"])
+        tau_old = float(data["tau"])
+    nu_old = (tau_old - 0.5) / 3.0
+    vel *= (force / settings.nu) / (f_old / nu_old) if f_old else 0.0
+    if drho is not None:
+        drho *= force / f_old if f_old else 0.0
+    shape = tuple(mask.shape)
+    solid = np.asarray(mask, dtype=bool)
+    vel = np.stack([_resample(vel[..., d], shape) for d in range(3)], axis=-1)
+    vel[solid] = 0.0
+    if drho is not None:
+        drho = _resample(drho, shape)
+        drho[solid] = 0.0
+    return vel, drho
+
+
+def _resample(field3: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """Linear resampling of a cell-centred 3-D field onto a grid of another shape (identity if equal)."""
+    if field3.shape == shape:
+        return field3
+    from scipy.ndimage import zoom
+
+    factors = [n / o for n, o in zip(shape, field3.shape, strict=True)]
+    out = zoom(field3, factors, order=1, mode="nearest", grid_mode=True)
+    if out.shape != shape:  # zoom rounds the output shape; crop or zero-pad the last cells
+        fixed = np.zeros(shape)
+        n = [min(a, b) for a, b in zip(shape, out.shape, strict=True)]
+        fixed[: n[0], : n[1], : n[2]] = out[: n[0], : n[1], : n[2]]
+        out = fixed
+    return out
+
+
+# --------------------------------------------------------------------------------------------- stage
+
+
+def read_flow_input(stage_dir: str | Path) -> dict[str, Any]:
+    """Read ``flow_input.json`` and return it normalised (SI floats, defaults filled in).
+
+    Keys: ``voxel`` (m; a number, or a string with a unit such as ``"0.02 mm"``), ``directions``
+    (default ``["x", "y"]``), ``tau`` (1.5), ``magic`` (3/16), ``tolerance`` (1e-5), ``check_interval`` (100),
+    ``max_steps`` (200000), ``dtype`` (``"float64"``), ``viscosity`` (Pa s, default 1e-3), ``density``
+    (kg/m^3), ``z_boundary`` (``"walls"``), ``force`` (lattice, default automatic), ``reynolds_target``
+    (0.01), ``pin_steps`` (20), ``threads``, ``target`` (``"auto"``), and ``warm_start``: a previous stage
+    directory (its ``velocity_<dir>.npz`` are used), an npz path with a ``{direction}`` placeholder, or a
+    mapping ``{direction: npz path}``. Relative paths are relative to ``stage_dir``.
+    """
+    stage_dir = Path(stage_dir)
+    path = stage_dir / INPUT_FILE
+    try:
+        raw = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FlowInputError(f"{path} is missing") from None
+    except json.JSONDecodeError as exc:
+        raise FlowInputError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(raw, dict):
+        raise FlowInputError(f"{path}: expected a JSON object")
+    if "voxel" not in raw:
+        raise FlowInputError(f"{path}: 'voxel' (voxel edge length, m) is required")
+    try:
+        return _parse_flow_input(raw, stage_dir, path)
+    except FlowInputError:
+        raise
+    except (ValueError, TypeError) as exc:
+        raise FlowInputError(f"{path}: {exc}") from None
+
+
+def _parse_flow_input(raw: dict[str, Any], stage_dir: Path, path: Path) -> dict[str, Any]:
+    """The body of :func:`read_flow_input`; ``ValueError`` / ``TypeError`` become :class:`FlowInputError`."""
+    from proppant_wf import units
+
+    def si(key: str, dimension: str, default: float | None = None) -> float | None:
+        value = raw.get(key, default)
+        if isinstance(value, str):
+            return units.parse(value, dimension, key)
+        return None if value is None else float(value)
+
+    directions = raw.get("directions", ["x", "y"])
+    if isinstance(directions, str):
+        directions = [directions]
+    bad = [d for d in directions if d not in DIRECTIONS]
+    if bad or not directions:
+        raise FlowInputError(f"{path}: directions must be a list of 'x', 'y', 'z', got {directions!r}")
+    known = {"voxel", "directions", "tau", "magic", "tolerance", "check_interval", "max_steps", "dtype",
+             "viscosity", "density", "z_boundary", "force", "threads", "target", "warm_start",
+             "reynolds_target", "pin_steps"}
+    unknown = sorted(set(raw) - known)
+    if unknown:
+        log.warning("%s: ignoring unknown keys %s", path, unknown)
+    settings = FlowSettings(
+        tau=float(raw.get("tau", 1.5)),
+        magic=float(raw.get("magic", 3.0 / 16.0)),
+        tolerance=float(raw.get("tolerance", 1e-5)),
+        check_interval=int(raw.get("check_interval", 100)),
+        max_steps=int(raw.get("max_steps", 200_000)),
+        dtype=str(raw.get("dtype", "float64")),
+        z_boundary=str(raw.get("z_boundary", "walls")),
+        force=None if raw.get("force") is None else float(raw["force"]),
+        reynolds_target=float(raw.get("reynolds_target", 0.01)),
+        pin_steps=int(raw.get("pin_steps", 20)),
+        threads=None if raw.get("threads") is None else int(raw["threads"]),
+        target=str(raw.get("target", "auto")),
+        viscosity=si("viscosity", "viscosity", 1e-3),
+        density=si("density", "density", 1000.0),
+    )
+    warm = raw.get("warm_start")
+    warm_paths: dict[str, Path] = {}
+    if warm:
+        for d in directions:
+            if isinstance(warm, Mapping):
+                if d not in warm:
+                    continue
+                p = Path(warm[d])
+            elif "{direction}" in str(warm):
+                p = Path(str(warm).format(direction=d))
+            elif Path(str(warm)).suffix == ".npz":
+                p = Path(str(warm))
+            else:
+                p = Path(str(warm)) / f"velocity_{d}.npz"
+            warm_paths[d] = p if p.is_absolute() else stage_dir / p
+    if "z" in directions and settings.z_boundary == "walls":
+        raise FlowInputError(f"{path}: no flow along z between no-slip plates; use z_boundary 'periodic'")
+    voxel = si("voxel", "length")
+    if voxel is None or not voxel > 0:
+        raise FlowInputError(f"{path}: voxel must be a positive length, got {raw.get('voxel')!r}")
+    return {"voxel": voxel, "directions": list(directions), "settings": settings, "warm_start": warm_paths}
+
+
+def _mkstemp_like_open(path: Path) -> tuple[int, str]:
+    """A temporary file next to ``path`` with the permissions ``open()`` would give (mkstemp makes 0600)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    return fd, tmp
+
+
+def _write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
+    """Write ``data`` as JSON to ``path`` via a temporary file and ``os.replace``."""
+    fd, tmp = _mkstemp_like_open(path)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=2, allow_nan=True)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def run_stage(stage_dir: str | Path) -> dict[str, Any]:
+    """Run the flow stage in this process: read the inputs of ``stage_dir``, write its outputs."""
+    stage_dir = Path(stage_dir)
+    (stage_dir / OUTPUT_FILE).unlink(missing_ok=True)  # a failed rerun must not leave a stale result
+    cfg = read_flow_input(stage_dir)
+    mask_path = stage_dir / MASK_FILE
+    if not mask_path.exists():
+        raise FlowInputError(f"{mask_path} is missing")
+    try:
+        mask = np.load(mask_path, allow_pickle=False)
+    except ValueError as exc:
+        raise FlowInputError(f"{mask_path}: not a numpy array file ({exc})") from None
+    if mask.ndim != 3:
+        raise FlowInputError(f"{mask_path}: expected a 3-D mask (nx, ny, nz), got shape {mask.shape}")
+    if mask.dtype != bool:
+        if not np.isin(mask, (0, 1)).all():
+            raise FlowInputError(f"{mask_path}: expected a bool mask (solid=True), got dtype {mask.dtype}")
+        mask = mask.astype(bool)
+    if mask.all():
+        raise FlowInputError(f"{mask_path}: the mask has no fluid voxel")
+    settings: FlowSettings = cfg["settings"]
+    voxel = float(cfg["voxel"])
+    t0 = time.perf_counter()
+    solver = LBMFlowSolver(mask, voxel, settings)
+    results: dict[str, PermeabilityResult] = {}
+    files: dict[str, str] = {}
+    for d in cfg["directions"]:
+        init, init_rho = None, None
+        wpath = cfg["warm_start"].get(d)
+        if wpath is not None:
+            if wpath.exists():
+                force = settings.force if settings.force is not None else solver.auto_force()
+                init, init_rho = load_warm_start(wpath, mask, settings, force)
+                log.info("%s: warm start from %s", d, wpath)
+            else:
+                log.warning("%s: warm-start file %s not found, starting from rest", d, wpath)
+        res = solver.run(d, initial_velocity=init, initial_density=init_rho)
+        results[d] = res
+        vpath = stage_dir / f"velocity_{d}.npz"
+        save_velocity(vpath, res, mask)
+        files[d] = vpath.name
+        res.velocity = res.density_deviation = None
+    import lbmpy
+
+    out: dict[str, Any] = {}
+    for d in ("x", "y", "z"):
+        r = results.get(d)
+        out[f"k{d}_m2"] = r.permeability_m2 if r else None
+        out[f"k{d}_voxel2"] = r.permeability_voxel2 if r else None
+    total_steps = sum(r.steps for r in results.values())
+    loop_s = sum(r.wall_s for r in results.values())
+    out.update({
+        "porosity": solver.porosity,
+        "Re": max(r.reynolds for r in results.values()),
+        "steps": total_steps,
+        "converged": all(r.converged for r in results.values()),
+        "wall_s": time.perf_counter() - t0,
+        "mlups": solver.n_cells * total_steps / max(loop_s, 1e-12) / 1e6,
+        "voxel_m": voxel,
+        "shape": list(solver.shape),
+        "height_m": solver.shape[2] * voxel,
+        "z_boundary": settings.z_boundary,
+        "dtype": settings.dtype,
+        "tau": settings.tau,
+        "target": solver.target_name,
+        "threads": solver.threads,
+        "lbmpy_version": getattr(lbmpy, "__version__", "unknown"),
+        "velocity_files": files,
+        "directions": {d: r.to_dict() for d, r in results.items()},
+    })
+    _write_json_atomic(stage_dir / OUTPUT_FILE, out)
+    return out
+
+
+def run_flow_stage(stage_dir: str | Path, python: str | None = None, threads: int | None = None,
+                   timeout: float | None = None) -> dict[str, Any]:
+    """Run ``python -m proppant_wf.stages.flow_lbm STAGE_DIR`` as a subprocess and return its output JSON.
+
+    Raises :class:`FlowStageError` naming ``STAGE_DIR/flow_lbm.log`` (with its last lines) on failure.
+    """
+    stage_dir = Path(stage_dir).resolve()
+    log_path = stage_dir / LOG_FILE
+    env = dict(os.environ)
+    env.setdefault("XDG_CACHE_HOME", str(Path.home() / ".cache" / "proppant_wf"))
+    env.setdefault("PYTHONHASHSEED", "0")  # see _reexec_with_fixed_hash_seed
+    env.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see main()
+    if threads:
+        env["OMP_NUM_THREADS"] = str(int(threads))
+    cmd = [python or sys.executable, "-m", "proppant_wf.stages.flow_lbm", str(stage_dir)]
+    try:
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired as exc:
+        raise FlowStageError(f"flow stage in {stage_dir} timed out after {timeout} s; "
+                             f"see {log_path}") from exc
+    out_path = stage_dir / OUTPUT_FILE
+    if proc.returncode != 0 or not out_path.exists():
+        stderr_tail = "\n".join(proc.stderr.strip().splitlines()[-15:])
+        if proc.stderr.strip():
+            with open(log_path, "a") as fh:
+                fh.write("--- stderr of the flow subprocess ---\n" + proc.stderr)
+        log_tail = ""
+        if log_path.exists():
+            log_tail = "\n".join(log_path.read_text(errors="replace").strip().splitlines()[-10:])
+        why = f"exit status {proc.returncode}" if proc.returncode else f"no {OUTPUT_FILE} written"
+        raise FlowStageError(f"flow stage failed in {stage_dir} ({why}); see {log_path}\n"
+                             f"{log_tail or stderr_tail}")
+    return json.loads(out_path.read_text())
+
+
+def _reexec_with_fixed_hash_seed() -> None:
+    """Restart the command line once with ``PYTHONHASHSEED=0``.
+
+    pystencils 2.0 emits its kernel wrappers in set-iteration order (of fields, which hash by name): with
+    Python's random per-process string-hash seed the code, and so the key of pystencils' on-disk kernel
+    cache, changes from process to process and every run recompiles (~5 s). A fixed seed, with the separate
+    src/dst fields of :func:`_build_lb_kernel`, makes the code and the cache hits reproducible.
+    """
+    if os.environ.get("PYTHONHASHSEED") is None:
+        env = dict(os.environ, PYTHONHASHSEED="0")
+        os.execve(sys.executable, [sys.executable, "-m", "proppant_wf.stages.flow_lbm", *sys.argv[1:]], env)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: ``python -m proppant_wf.stages.flow_lbm STAGE_DIR``."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) != 1 or args[0] in ("-h", "--help"):
+        print("usage: python -m proppant_wf.stages.flow_lbm STAGE_DIR", file=sys.stderr)
+        return 2
+    stage_dir = Path(args[0])
+    if not stage_dir.is_dir():
+        print(f"flow_lbm: {stage_dir} is not a directory", file=sys.stderr)
+        return 2
+    # Two OpenMP regions per step of a few ms each: sleeping instead of spinning at their barriers costs
+    # microseconds, and on a machine shared with other jobs it was 1.5x faster (libgomp reads it at load,
+    # before the first kernel module is imported).
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    handler = logging.FileHandler(stage_dir / LOG_FILE, mode="a")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    root = logging.getLogger("proppant_wf")
+    root.addHandler(handler)
+    root.setLevel(logging.INFO)
+    try:
+        out = run_stage(stage_dir)
+    except FlowInputError as exc:
+        log.error("bad input: %s", exc)
+        print(f"flow_lbm: {exc} (see {stage_dir / LOG_FILE})", file=sys.stderr)
+        return 2
+    except Exception as exc:
+        log.exception("flow stage failed: %s", exc)
+        print(f"flow_lbm: {exc} (see {stage_dir / LOG_FILE})", file=sys.stderr)
+        return 1
+    finally:
+        handler.flush()
+    log.info("wrote %s", stage_dir / OUTPUT_FILE)
+    print(json.dumps({k: out[k] for k in ("kx_m2", "ky_m2", "porosity", "Re", "converged")}))
+    return 0
+
+
+if __name__ == "__main__":
+    _reexec_with_fixed_hash_seed()
+    sys.exit(main())
