@@ -1,0 +1,65 @@
+"""The permeability stage: pore space of a compressed monolayer, k by both backends, conductivity units."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from proppant_wf import units
+from proppant_wf.case import CaseError
+from proppant_wf.stages import permeability
+from tests.conftest import small_case
+
+
+def fake_dem(path, spacing=0.6e-3, d=0.5e-3, width=0.46e-3, n=2):
+    """A square array of spheres pressed between flat plates (what a DEM step leaves, for this stage)."""
+    xy = (np.stack(np.meshgrid(np.arange(n), np.arange(n)), -1).reshape(-1, 2) + 0.5) * spacing
+    centers = np.column_stack([xy, np.full(n * n, width / 2)])
+    np.savez(path, position=centers, radius=np.full(n * n, d / 2), bottom_z=0.0, top_z=width)
+    return n * spacing
+
+
+@pytest.mark.solver
+def test_both_backends_agree_and_conductivity_is_k_times_width(tmp_path):
+    box = fake_dem(tmp_path / "dem.npz")
+    case = small_case(plates={"length_x": f"{box * 1e3} mm", "length_y": f"{box * 1e3} mm"},
+                      flow={"backend": "both", "voxel": "0.02 mm"})
+    out = permeability.run_flow(tmp_path, case, tmp_path / "dem.npz")
+    assert out["grid"] == [60, 60, 23]
+    lbm, foam = out["backends"]["lbm"], out["backends"]["openfoam"]
+    assert lbm["converged"] and foam["converged"]
+    assert abs(out["backend_difference"]) < 0.05
+    assert lbm["kx"] == pytest.approx(lbm["ky"], rel=1e-3)  # the square array is symmetric in x and y
+    assert out["conductivity"] == pytest.approx(out["k"] * out["flow_height"])
+    assert out["conductivity_mD_ft"] == pytest.approx(out["conductivity"] / (9.869233e-16 * 0.3048), rel=1e-6)
+    assert out["conductivity_um2_cm"] == pytest.approx(out["conductivity"] / 1e-14, rel=1e-9)
+    # the pore space: spheres cut by the plates (they overlap them by (d - w)/2 each)
+    assert out["porosity"] == pytest.approx(1 - _cut_sphere_volume(0.25e-3, 0.23e-3) * 4 / (box**2 * 0.46e-3),
+                                            abs=0.01)
+    assert json.loads((tmp_path / "flow.json").read_text())["k"] == out["k"]
+
+
+def _cut_sphere_volume(r, half_height):
+    """Volume of a sphere of radius r between the planes z = -h and z = +h through its centre."""
+    h = half_height
+    return np.pi * (2 * h * r**2 - 2 * h**3 / 3)
+
+
+@pytest.mark.parametrize("flow, field", [
+    ({"backend": "lattice"}, "flow.backend"),
+    ({"voxel": "1 mm"}, "flow.voxel"),
+    ({"directions": ["z"]}, "flow.directions"),
+    ({"tolerance": 1}, "flow.tolerance"),
+    ({"colour": 1}, "flow.colour"),
+])
+def test_invalid_flow_fields_are_refused(flow, field):
+    with pytest.raises(CaseError) as err:
+        permeability.controls(small_case(flow=flow))
+    assert str(err.value).startswith(field) and "\n" not in str(err.value)
+
+
+def test_unit_conversions_of_conductivity():
+    one = units.parse("1 um2*cm", "conductivity", "c")
+    assert units.convert(one, "mD*ft", "conductivity") == pytest.approx(1e-14 / (9.869233e-16 * 0.3048))
