@@ -1,0 +1,116 @@
+"""Benchmark of the flow stage, as ratios measured in one run on this machine.
+
+    .venv/bin/python bench/flow.py [--size 500] [--steps 200] [--converge-size 150]
+
+1. Memory-bandwidth bound: a STREAM-like triad (a = b + s c, float64, 2.9 GB working set) on every core at once;
+   D3Q19 moves 19 x 2 values of 8 B per node update (304 B), so the bound is bandwidth / 304 B (float64).
+2. Lattice-Boltzmann full-step throughput (MLUPS, boundary handling included) on a paper-scale monolayer pack
+   (size x size x ~35 voxels at 0.02 mm), against that bound.
+3. Time to a converged k on a smaller pack: LB against OpenFOAM (same mask), and the warm start at the next
+   closure pressure (the same pack 2 % thinner) against a cold start, in steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import time
+
+import numpy as np
+
+from proppant_wf import case as case_mod
+from proppant_wf import pack as packing
+from proppant_wf.stages import flow_lbm, flow_openfoam, voxelize
+
+BYTES_PER_UPDATE = {"float64": 19 * 2 * 8, "float32": 19 * 2 * 4}
+
+
+def _triad(n: int, repeats: int, queue) -> None:
+    b = np.random.default_rng(0).random(n)
+    c = np.random.default_rng(1).random(n)
+    a = np.empty(n)
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        np.multiply(c, 3.0, out=a)
+        np.add(a, b, out=a)
+        best = min(best, time.perf_counter() - t)
+    # STREAM counting of the triad: read b and c, write a (numpy's two passes are timed, counted as one triad)
+    queue.put(3 * 8 * n / best)
+
+
+def bandwidth(total_bytes: float = 2.9e9, workers: int | None = None) -> float:
+    """Sustained bandwidth (B/s) of triads running on every core at the same time."""
+    workers = workers or os.cpu_count() or 1
+    n = int(total_bytes / (3 * 8) / workers)
+    queue = mp.Queue()
+    procs = [mp.Process(target=_triad, args=(n, 5, queue)) for _ in range(workers)]
+    for p in procs:
+        p.start()
+    rates = [queue.get() for _ in procs]
+    for p in procs:
+        p.join()
+    return float(sum(rates))
+
+
+def monolayer_mask(size: int, voxel: float, squeeze: float = 1.0) -> np.ndarray:
+    """A 20/40 ceramic monolayer of size x size voxels, grains resting on the bottom face."""
+    length = f"{size * voxel * 1e3} mm"
+    c = case_mod.from_dict({"plates": {"length_x": length, "length_y": length}})
+    p = packing.build(c)
+    top = p.top * 0.92 * squeeze  # pressed: the tallest grains cut by the top face
+    centers = p.centers.copy()
+    centers[:, 2] *= 0.92 * squeeze
+    return voxelize.solid_mask(centers, p.radii, p.length_x, p.length_y, voxel, 0.0, top)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--size", type=int, default=500)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--converge-size", type=int, default=150)
+    parser.add_argument("--dtype", default="float64", choices=("float64", "float32"))
+    args = parser.parse_args()
+    voxel = 0.02e-3
+
+    bw = bandwidth()
+    bound = bw / BYTES_PER_UPDATE[args.dtype] / 1e6
+    print(f"bandwidth (triad, {os.cpu_count()} cores): {bw / 1e9:.1f} GB/s -> D3Q19 {args.dtype} bound "
+          f"{bound:.0f} MLUPS")
+
+    mask = monolayer_mask(args.size, voxel)
+    settings = flow_lbm.FlowSettings(dtype=args.dtype, max_steps=args.steps, tolerance=1e-30,
+                                     check_interval=args.steps)
+    t = time.perf_counter()
+    result = flow_lbm.permeability(mask, voxel, "x", settings=settings, keep_velocity=False)
+    print(f"LB full step on {mask.shape} (porosity {voxelize.porosity(mask):.2f}): {result.mlups:.1f} MLUPS "
+          f"= {result.mlups / bound:.2f} of the bound (setup {result.setup_s:.1f} s, "
+          f"run {time.perf_counter() - t:.1f} s)")
+
+    small = monolayer_mask(args.converge_size, voxel)
+    lb = flow_lbm.permeability(small, voxel, "x")
+    of = flow_openfoam.permeability(small, voxel, "x")
+    print(f"converged k on {small.shape}: LB {lb.permeability_m2:.4g} m2 in {lb.wall_s + lb.setup_s:.1f} s "
+          f"({lb.steps} steps), OpenFOAM {of.permeability_m2:.4g} m2 in {of.wall_s:.1f} s; "
+          f"time ratio LB/OpenFOAM {(lb.wall_s + lb.setup_s) / of.wall_s:.2f}, k difference "
+          f"{of.permeability_m2 / lb.permeability_m2 - 1:+.2%}")
+
+    thinner = monolayer_mask(args.converge_size, voxel, squeeze=0.98)
+    cold = flow_lbm.permeability(thinner, voxel, "x", keep_velocity=False)
+    # the stage's own warm start: save the converged field, load it onto the new (smaller) grid
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        saved = Path(tmp) / "velocity_x.npz"
+        flow_lbm.save_velocity(saved, lb, small)
+        solver = flow_lbm.LBMFlowSolver(thinner, voxel, flow_lbm.FlowSettings())
+        velocity, density = flow_lbm.load_warm_start(saved, thinner, solver.settings, solver.auto_force())
+        warm = solver.run("x", initial_velocity=velocity, initial_density=density, keep_velocity=False)
+    print(f"warm start at the next pressure: {warm.steps} steps against {cold.steps} cold "
+          f"(ratio {warm.steps / cold.steps:.2f}); k {warm.permeability_m2:.4g} vs {cold.permeability_m2:.4g}")
+
+
+if __name__ == "__main__":
+    main()
