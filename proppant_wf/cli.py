@@ -152,8 +152,9 @@ def _sweep(args) -> int:
         return 0
     if args.command == "collect":
         rows = executors.collect(root)
-        executors.write_table(rows, root / "collected.csv")
-        print(f"{len(rows)} rows from {len({r['point'] for r in rows})} points: {root / 'collected.csv'}")
+        swept = list(s.points[0].values) if s.points else []
+        files = executors.write_collection(rows, root, swept)
+        print(f"{len(rows)} rows from {len({r['point'] for r in rows})} points: " + ", ".join(str(f) for f in files))
         return 0
     again = {"failed", "cancelled", "timeout"} | (set() if args.resubmit_failed else {"pending"})
     chosen = [d for d, st in zip(dirs, states, strict=True) if st.state in again]

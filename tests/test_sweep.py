@@ -86,3 +86,9 @@ def test_local_pool_runs_points_collects_and_reruns_only_failures(tmp_path):
     hard = [float(r["width_mm"]) for r in rows if r["rock.youngs_modulus"] == "20 GPa"]
     assert all(s < h for s, h in zip(soft, hard, strict=True))  # softer rock: more embedment
     assert json.loads((root / "sweep.json").read_text())["points"][0]["hash"] == s.points[0].digest
+    files = executors.write_collection(rows, root, ["rock.youngs_modulus"])
+    import h5py
+
+    with h5py.File(root / "collected.h5") as h5:
+        assert sorted(h5["width_mm"][()]) == sorted(float(r["width_mm"]) for r in rows)
+    assert (root / "collected_rock_youngs_modulus.png").stat().st_size > 0 and len(files) == 3

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import jinja2
+import numpy as np
 import yaml
 
 from ..case import CaseError
@@ -256,3 +257,60 @@ def wait(root: Path, point_dirs: list[Path], timeout: float, poll: float = 0.5) 
         if all(s.state in FINISHED for s in states) or time.time() > deadline:
             return states
         time.sleep(poll)
+
+
+def write_collection(rows: list[dict[str, object]], root: Path, swept: list[str]) -> list[Path]:
+    """The collected table as ``collected.csv`` and ``collected.h5``, and one PNG per swept parameter
+    (against width, and against embedment and conductivity where the runs report them)."""
+    import h5py
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    write_table(rows, root / "collected.csv")
+    with h5py.File(root / ".collected.h5.tmp", "w") as h5:
+        columns: list[str] = []
+        for row in rows:
+            columns += [k for k in row if k not in columns]
+        for col in columns:
+            values = [str(r.get(col, "")) for r in rows]
+            try:
+                h5.create_dataset(col, data=np.array([float(v) for v in values]))
+            except ValueError:
+                h5.create_dataset(col, data=np.array(values, dtype=h5py.string_dtype()))
+    (root / ".collected.h5.tmp").replace(root / "collected.h5")
+    outputs = [root / "collected.csv", root / "collected.h5"]
+    quantities = [q for q in ("width_mm", "embedment_depth_mm", "conductivity_mD_ft") if rows and q in rows[0]]
+    for field_path in swept:
+        fig, axes = plt.subplots(1, len(quantities), figsize=(4.2 * len(quantities), 3.6), squeeze=False)
+        for ax, q in zip(axes[0], quantities, strict=True):
+            by_pressure: dict[str, list[tuple[float, float]]] = {}
+            for r in rows:
+                x = _number(r.get(field_path))
+                y = _number(r.get(q))
+                if x is not None and y is not None:
+                    by_pressure.setdefault(str(r.get("closure_pressure_MPa")), []).append((x, y))
+            for pressure, pts in sorted(by_pressure.items(), key=lambda kv: float(kv[0])):
+                pts.sort()
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{pressure} MPa")
+            ax.set_xlabel(field_path)
+            ax.set_ylabel(q.replace("_", " "))
+            ax.grid(alpha=0.3)
+        axes[0][0].legend(fontsize=7)
+        fig.tight_layout()
+        path = root / f"collected_{field_path.replace('.', '_')}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        outputs.append(path)
+    return outputs
+
+
+def _number(value: object) -> float | None:
+    """A swept value or result as a number (the number of a quantity with units), else None."""
+    if value is None:
+        return None
+    try:
+        return float(str(value).split()[0])
+    except ValueError:
+        return None
