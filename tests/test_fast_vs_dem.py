@@ -1,0 +1,36 @@
+"""The fast model against the DEM stage (real LIGGGHTS) on the paper-scale monolayer (docs/fast_model.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from proppant_wf import case as case_mod
+from proppant_wf import fast
+from proppant_wf import pack as packing
+from proppant_wf.stages import dem
+
+pytestmark = [pytest.mark.solver, pytest.mark.slow]
+
+
+def test_fast_model_follows_the_dem_on_a_polydisperse_monolayer(tmp_path):
+    case = case_mod.from_dict({"proppant": {"type": "ceramic", "sieve": "20/40"}, "rock": "sandstone_2h",
+                               "plates": {"length_x": "10 mm", "length_y": "10 mm", "thickness": "5 mm"}})
+    pack = packing.build(case)
+    widths, previous = [], None
+    for i, p in enumerate((case.dem.seating_pressure, *case.closure_pressures)):
+        step = tmp_path / f"s{i}"
+        step.mkdir()
+        info = dem.run_step(step, case, pack, p, f"s{i}", previous)
+        assert info["held"]
+        widths.append(info["width"])
+        previous = step
+    prediction = fast.predict(case)
+    assert prediction.initial_width == pytest.approx(widths[0], rel=0.02)
+    assert np.allclose(prediction.width, widths[1:], rtol=0.02)
+    # the closure itself: measured 8-21 % apart (more at low pressure, where a few tallest grains carry
+    # the load and the pack's own tallest grain is one random draw, the model's a quantile)
+    closure_dem = widths[0] - np.array(widths[1:])
+    closure_fast = prediction.initial_width - prediction.width
+    assert np.allclose(closure_fast, closure_dem, rtol=0.25)
+    assert np.all(np.diff(closure_fast) > 0) and np.all(np.diff(closure_dem) > 0)
