@@ -47,7 +47,8 @@ class DemControls:
     density_scale: float = 100.0  # mass scaling for quasi-static runs (larger stable time step)
     timestep_fraction: float = 0.15  # of the Rayleigh time of the smallest grain
     force_tolerance: float = 0.01  # |F/F_target - 1| for "reached"
-    kinetic_energy_tolerance: float = 1e-9  # kinetic energy / (F_target * mean diameter)
+    # kinetic energy / (F_target * mean diameter); rattlers in multilayers keep ~1e-8
+    kinetic_energy_tolerance: float = 1e-6
     check_interval: int = 2000  # steps between checks of the hold criteria
     max_steps: int = 400_000  # per closure pressure
     servo_velocity: float = 0.05  # m/s, the top plate's top speed
@@ -56,6 +57,35 @@ class DemControls:
     seating_pressure: float = 0.1e6  # Pa, light load that seats the pack: its width is the initial width
     mpi_ranks: int = 1
     seed: int = 1
+
+
+SUPPORTS = ("confined", "free_sides")
+# the paper's rock mesh: 30 x 30 x 15 hexahedra on a 10 x 10 x 5 mm plate, i.e. cells of 1/3 mm
+PAPER_CELL = 10e-3 / 30
+
+
+@dataclass(frozen=True)
+class Coupling:
+    """FE rock plates coupled to the DEM at each closure pressure (docs/coupling.md)."""
+
+    enabled: bool = True
+    tolerance: float = 0.1e-6  # m: stop when the fracture width changes by less than this between iterations
+    max_iterations: int = 12  # per closure pressure; reaching it is reported, never hidden
+    cells: tuple[int, int, int] | None = None  # None: the paper's cell size (30 x 30 x 15 on 10 x 10 x 5 mm)
+    grading: float = 1.0  # rock mesh z-grading toward the contact face (1 = uniform)
+    support: str = "confined"  # far face held; sides on rollers ("confined") or traction free ("free_sides")
+    patch_cells: float = 2.0  # radius of the FE load patch of each contact, in face cells
+    relaxation: float = 1.0  # relaxation factor of the first update at each pressure
+    acceleration: bool = True  # Aitken's dynamic relaxation of the later updates (docs/coupling.md)
+    rigid_reference: str = "auto"  # "auto" (multilayer packs), "yes", "no": same pack between steel plates
+    python: str | None = None  # interpreter with dolfinx (else $PWF_DOLFINX_PYTHON, else this one)
+
+    def rock_cells(self, plates: Plates) -> tuple[int, int, int]:
+        """The rock mesh: given, or the paper's 1/3 mm cells (exactly 30 x 30 x 15 on the paper's plate)."""
+        if self.cells is not None:
+            return self.cells
+        return tuple(max(4, int(round(length / PAPER_CELL)))  # type: ignore[return-value]
+                     for length in (plates.length_x, plates.length_y, plates.thickness))
 
 
 @dataclass(frozen=True)
@@ -71,6 +101,7 @@ class Case:
     plates: Plates
     closure_pressures: tuple[float, ...]
     dem: DemControls
+    coupling: Coupling = field(default_factory=Coupling)
     mechanisms: dict[str, Any] = field(default_factory=dict)
     flow: dict[str, Any] = field(default_factory=dict)
     source: dict[str, Any] = field(default_factory=dict)  # the YAML as read, for provenance
@@ -82,7 +113,7 @@ class Case:
 
 DEFAULT_PRESSURES = ("6.9 MPa", "13.8 MPa", "27.6 MPa", "41.4 MPa")
 _TOP_KEYS = {"name", "proppant", "concentration", "rock", "plates", "closure_pressures", "dem",
-             "mechanisms", "flow"}
+             "coupling", "mechanisms", "flow"}
 
 
 def load(path: str | Path) -> Case:
@@ -132,6 +163,7 @@ def from_dict(data: dict[str, Any]) -> Case:
         plates=_plates(data.get("plates", {})),
         closure_pressures=pressures,
         dem=dem,
+        coupling=_coupling(data.get("coupling", {})),
         mechanisms=_mapping(data.get("mechanisms", {}), "mechanisms"),
         flow=_mapping(data.get("flow", {}), "flow"),
         source=source,
@@ -302,6 +334,49 @@ def _dem(value: Any) -> DemControls:
         raise CaseError(f"dem.max_steps: {controls.max_steps} must be at least dem.check_interval "
                         f"({controls.check_interval})")
     return controls
+
+
+def _coupling(value: Any) -> Coupling:
+    if isinstance(value, bool):
+        value = {"enabled": value}
+    section = _mapping(value, "coupling")
+    allowed = {f.name for f in dataclasses.fields(Coupling)}
+    _only(section, "coupling", allowed)
+    kw: dict[str, Any] = {}
+    for key in ("enabled", "acceleration"):
+        if key in section:
+            if not isinstance(section[key], bool):
+                raise CaseError(f"coupling.{key}: {section[key]!r} must be true or false")
+            kw[key] = section[key]
+    if "tolerance" in section:
+        kw["tolerance"] = _quantity(section["tolerance"], "length", "coupling.tolerance", 1e-9, 1e-5, "um")
+    if "max_iterations" in section:
+        kw["max_iterations"] = _integer(section["max_iterations"], "coupling.max_iterations", 1, 50)
+    if "cells" in section and section["cells"] not in (None, "auto"):
+        cells = section["cells"]
+        if (not isinstance(cells, list) or len(cells) != 3
+                or any(isinstance(c, bool) or not isinstance(c, int) or not 2 <= c <= 200 for c in cells)):
+            raise CaseError(f"coupling.cells: {cells!r} must be three integers nx, ny, nz from 2 to 200 "
+                            "(or 'auto': the paper's 1/3 mm cells)")
+        kw["cells"] = tuple(cells)
+    for key, lo, hi in (("grading", 1.0, 20.0), ("patch_cells", 0.5, 6.0), ("relaxation", 0.1, 1.0)):
+        if key in section:
+            kw[key] = _number(section[key], f"coupling.{key}", lo, hi)
+    if "support" in section:
+        if section["support"] not in SUPPORTS:
+            raise CaseError(f"coupling.support: {section['support']!r} is not known; allowed: {', '.join(SUPPORTS)}")
+        kw["support"] = section["support"]
+    if "rigid_reference" in section:
+        ref = section["rigid_reference"]
+        ref = {True: "yes", False: "no"}.get(ref, ref)
+        if ref not in ("auto", "yes", "no"):
+            raise CaseError(f"coupling.rigid_reference: {section['rigid_reference']!r} must be auto, true or false")
+        kw["rigid_reference"] = ref
+    if "python" in section and section["python"] is not None:
+        if not isinstance(section["python"], str) or not section["python"].strip():
+            raise CaseError(f"coupling.python: {section['python']!r} must be the path of a Python interpreter")
+        kw["python"] = section["python"]
+    return dataclasses.replace(Coupling(), **kw)
 
 
 # --- field checks --------------------------------------------------------------------------------------

@@ -11,7 +11,14 @@ outputs  ``dem.npz`` (parsed results, below), ``restart.bin`` (state for the nex
 ``wall_contact_point, wall_contact_center, wall_contact_force`` (M,3) with ``wall_contact_mesh``
 (0 top, 1 bottom), ``wall_contact_triangle``, ``wall_contact_grain``; ``pair_*`` likewise for
 grain-grain contacts; ``servo`` (K, 6: step, force N, plate z m, kinetic J, force error, kinetic
-ratio); scalars ``closure_pressure, target_force, plate_force, top_z, bottom_z, width, held, steps``.
+ratio); scalars ``closure_pressure, target_force, plate_force, top_z, bottom_z, width, held, steps`` and
+``width_at_target`` (the width moved along the last two hold checks' slope to exactly the target force, see
+:func:`width_at_target`). With deformed plates (the coupling, docs/coupling.md) it also holds the plate meshes
+the step used, as flat patches (the periodic Voronoi cells of points near each plate): ``plate_bottom_points
+(N, 2)`` with ``plate_bottom_heights (N,)`` (z of each bottom patch), ``plate_top_points (M, 2)`` with
+``plate_top_offsets (M,)`` (z of each top patch above the servo's plate z), and ``plate_shift_bottom,
+plate_shift_top`` (the constants the coupling took off each face, so that the DEM's plate z is the aperture;
+docs/coupling.md).
 
 Contact law: Hertz (``pair_style gran model hertz``) between grains and between grains and plates,
 with the grains' and the plate's Young's moduli and Poisson's ratios (atom type 1 = grains, type 2 =
@@ -142,8 +149,10 @@ def write_plate_stl(path: Path, length_x: float, length_y: float, heights: np.nd
     atomic_write_text(path, "\n".join(out) + "\n")
 
 
-def render_deck(case: Case, settings: StepSettings, tag: str, top_z: float, restart: str | None) -> str:
-    """The LIGGGHTS input deck of one closure step."""
+def render_deck(case: Case, settings: StepSettings, tag: str, top_z: float, restart: str | None,
+                damping: float | None = None, settle: bool = False) -> str:
+    """The LIGGGHTS input deck of one closure step (``damping``: viscous drag coefficient, kg/s, or None;
+    ``settle``: one check interval before the hold loop, recorded as ``PWF_SETTLE``)."""
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), undefined=jinja2.StrictUndefined,
                              keep_trailing_newline=True)
     grain, rock, dem = case.proppant, case.rock, case.dem
@@ -176,6 +185,10 @@ def render_deck(case: Case, settings: StepSettings, tag: str, top_z: float, rest
         wall_contacts_file="wall_contacts.dump",
         grain_contacts_file="pair_contacts.dump",
         restart_out="restart.bin",
+        damping=exact(damping) if damping else None,
+        damping_time=exact(settings.check_interval * settings.timestep),
+        settle=settle,
+        curvature="1e-4" if settle else None,
     )
 
 
@@ -210,6 +223,11 @@ def parse_step(stage_dir: Path, settings: StepSettings, bottom_z: float) -> dict
     servo = np.loadtxt(stage_dir / "servo.txt", comments="#", ndmin=2)
     text = (stage_dir / "liggghts.out").read_text(errors="replace")
     held_line = next((ln for ln in text.splitlines() if ln.startswith("PWF_HELD")), None)
+    settle_line = next((ln for ln in text.splitlines() if ln.startswith("PWF_SETTLE")), None)
+    history = servo
+    if settle_line is not None:  # the state one interval before the hold loop's first check
+        step, force, plate_z = (float(v) for v in settle_line.split()[1:4])
+        history = np.vstack([[step, force, plate_z, 0.0, 0.0, 0.0], servo])
     # The servo's force right after a `run` is about doubled in this build; the hold loop's last
     # check (servo.txt) is the trustworthy one.
     last = servo[-1]
@@ -241,10 +259,33 @@ def parse_step(stage_dir: Path, settings: StepSettings, bottom_z: float) -> dict
         "width": np.float64(top_z - bottom_z),
         "held": np.bool_(held_line is not None),
         # LIGGGHTS' step counter continues across restarts: count this step's own
-        "steps": np.int64(last[0] - servo[0, 0] + settings.check_interval),
+        "steps": np.int64(last[0] - history[0, 0] + settings.check_interval),
         "force_error": np.float64(last[4]),
         "kinetic_ratio": np.float64(last[5]),
+        "width_at_target": np.float64(width_at_target(history, settings.target_force) - bottom_z),
     }
+
+
+def width_at_target(servo: np.ndarray, target_force: float) -> float:
+    """The servo's plate z at exactly the target force, from the hold history (``servo.txt`` rows).
+
+    The hold stops at the first check within ``force_tolerance`` of the target; the plate z then still
+    differs from the quasi-static z at the target by (dz/dF) * (F_target - F). The slope is taken from the
+    last two checks (the servo closes in on the target monotonically there). The correction is skipped when the
+    slope has the wrong sign (z must fall as the force grows) or is undefined, and it is limited to twice the
+    last check's own change of z, so that it never extrapolates far.
+    """
+    z_last = float(servo[-1, 2])
+    if len(servo) < 2:
+        return z_last
+    f1, z1 = float(servo[-2, 1]), float(servo[-2, 2])
+    f2 = float(servo[-1, 1])
+    df, dz = f2 - f1, z_last - z1
+    if abs(df) <= 1e-9 * abs(target_force) or dz / df > 0.0:
+        return z_last
+    correction = dz / df * (target_force - f2)
+    limit = 2.0 * abs(dz)
+    return z_last + max(-limit, min(limit, correction))
 
 
 def _read_dump(path: Path, columns: int | None = None) -> np.ndarray:
@@ -266,12 +307,151 @@ def _read_dump(path: Path, columns: int | None = None) -> np.ndarray:
 OUTPUTS = ("dem.npz", "restart.bin")
 
 
+@dataclass(frozen=True)
+class PlateMeshes:
+    """Deformed plate faces for one DEM run, as flat patches: the periodic Voronoi cell of each point (a grain
+    near the plate) is a horizontal facet at that point's height (docs/coupling.md, "The DEM plate surface").
+
+    ``bottom_heights`` are the z of the bottom patches; ``top_offsets`` the z of the top patches above the servo's
+    plate z (the top mesh moves as a rigid body with the servo, so its plate z stays the rigid offset).
+    ``shift_bottom`` and ``shift_top`` are recorded only (the constants the coupling took off the faces).
+    """
+
+    bottom_points: np.ndarray
+    bottom_heights: np.ndarray
+    top_points: np.ndarray
+    top_offsets: np.ndarray
+    shift_bottom: float = 0.0
+    shift_top: float = 0.0
+
+
+def _clip_to_box(poly: np.ndarray, lx: float, ly: float) -> np.ndarray:
+    """Sutherland-Hodgman clip of a convex polygon (m, 2) to [0, lx] x [0, ly]."""
+    for axis, bound, keep_below in ((0, 0.0, False), (0, lx, True), (1, 0.0, False), (1, ly, True)):
+        if len(poly) == 0:
+            return poly
+        out = []
+        for k in range(len(poly)):
+            a, b = poly[k - 1], poly[k]
+            ina = a[axis] <= bound if keep_below else a[axis] >= bound
+            inb = b[axis] <= bound if keep_below else b[axis] >= bound
+            if ina != inb:
+                t = (bound - a[axis]) / (b[axis] - a[axis])
+                cut = a + t * (b - a)
+                cut[axis] = bound
+                out.append(cut)
+            if inb:
+                out.append(b)
+        poly = np.array(out).reshape(-1, 2)
+    return poly
+
+
+def voronoi_patches(points: np.ndarray, lx: float, ly: float) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """The periodic Voronoi tiling of [0, lx] x [0, ly] by ``points`` (N, 2): (owner, convex polygon, the
+    owner's periodic copy that made the piece) pieces.
+
+    A cell that crosses a side of the box comes back in pieces on the opposite side (periodic box), so the
+    tiling covers the box exactly once and matches itself across the seams. Vertices closer than 1 % of the
+    mean cell size are merged, so that no triangle of the fan has a needle angle.
+    """
+    from scipy.spatial import Voronoi
+
+    points = np.mod(np.asarray(points, float).reshape(-1, 2), [lx, ly])
+    n = len(points)
+    if n == 0:
+        return []
+    if n == 1:  # one cell covers the box
+        return [(0, np.array([[0.0, 0.0], [lx, 0.0], [lx, ly], [0.0, ly]]), points[0])]
+    shifts = np.array([(i * lx, j * ly) for i in (-1, 0, 1) for j in (-1, 0, 1)])
+    tiled = (points[None, :, :] + shifts[:, None, :]).reshape(-1, 2)
+    vor = Voronoi(tiled)
+    merge = 0.01 * np.sqrt(lx * ly / n)
+    pieces = []
+    for k in range(len(tiled)):
+        region = vor.regions[vor.point_region[k]]
+        if not region or -1 in region:
+            continue
+        poly = vor.vertices[region]
+        if (poly[:, 0].max() < 0.0 or poly[:, 0].min() > lx or poly[:, 1].max() < 0.0 or poly[:, 1].min() > ly):
+            continue
+        poly = _clip_to_box(poly, lx, ly)
+        if len(poly) < 3:
+            continue
+        keep = [poly[0]]
+        for v in poly[1:]:
+            if np.linalg.norm(v - keep[-1]) > merge:
+                keep.append(v)
+        if len(keep) > 3 and np.linalg.norm(keep[0] - keep[-1]) <= merge:
+            keep.pop()
+        poly = np.array(keep)
+        if len(poly) < 3:
+            continue
+        area = 0.5 * abs(np.dot(poly[:, 0], np.roll(poly[:, 1], -1)) - np.dot(poly[:, 1], np.roll(poly[:, 0], -1)))
+        if area <= merge**2:
+            continue
+        pieces.append((k % n, poly, tiled[k]))
+    return pieces
+
+
+def patch_triangles(points: np.ndarray, heights: np.ndarray, lx: float, ly: float, z0: float = 0.0
+                    ) -> np.ndarray:
+    """Triangles (T, 3, 3) of the patch surface: each Voronoi piece as a fan at z0 + its owner's height.
+
+    The fan's centre is moved off the owner point (by 30 % of the point's distance to the piece's boundary,
+    in a fixed odd direction), so that the grain above the point touches the inside of one triangle, never a
+    vertex or an edge of the fan (LIGGGHTS counts such a contact once per triangle).
+    """
+    direction = np.array([math.cos(0.6459), math.sin(0.6459)])
+    tris = []
+    for owner, poly, seed in voronoi_patches(points, lx, ly):
+        z = z0 + float(heights[owner])
+        edges = np.roll(poly, -1, axis=0) - poly
+        area2 = float(np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - poly[:, 1] * np.roll(poly[:, 0], -1)))
+        inward = np.sign(area2) * np.column_stack([-edges[:, 1], edges[:, 0]])
+        inward /= np.linalg.norm(inward, axis=1)[:, None]
+        depth = float(np.min(np.einsum("ij,ij->i", seed - poly, inward)))  # > 0: the seed is inside the piece
+        centre = seed + 0.3 * depth * direction if depth > 0 else poly.mean(axis=0)
+        for k in range(len(poly)):
+            a, b = poly[k], poly[(k + 1) % len(poly)]
+            tri = np.array([[centre[0], centre[1], z], [a[0], a[1], z], [b[0], b[1], z]])
+            u, v = tri[1, :2] - tri[0, :2], tri[2, :2] - tri[0, :2]
+            if u[0] * v[1] - u[1] * v[0] < 0:  # counter-clockwise seen from +z, like write_plate_stl
+                tri = tri[[0, 2, 1]]
+            tris.append(tri)
+    return np.array(tris).reshape(-1, 3, 3)
+
+
+def patch_height_at(points: np.ndarray, heights: np.ndarray, lx: float, ly: float, xy: np.ndarray) -> np.ndarray:
+    """Height of the patch surface at ``xy`` (M, 2): the height of the nearest point (periodic)."""
+    from scipy.spatial import cKDTree
+
+    if len(points) == 0:
+        return np.zeros(len(xy))
+    tree = cKDTree(np.mod(points, [lx, ly]), boxsize=[lx, ly])
+    _, idx = tree.query(np.mod(xy, [lx, ly]))
+    return np.asarray(heights, float)[idx]
+
+
+def write_triangle_stl(path: Path, triangles: np.ndarray) -> None:
+    """Triangles (T, 3, 3) as an ASCII STL with full double precision."""
+    out = ["solid plate"]
+    for tri in triangles:
+        out.append(" facet normal 0 0 1\n  outer loop")
+        out.extend(f"   vertex {exact(p[0])} {exact(p[1])} {exact(p[2])}" for p in tri)
+        out.append("  endloop\n endfacet")
+    out.append("endsolid plate")
+    atomic_write_text(path, "\n".join(out) + "\n")
+
+
 def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, tag: str,
-             previous: Path | None) -> dict[str, object]:
+             previous: Path | None, plates: PlateMeshes | None = None) -> dict[str, object]:
     """One closure step in ``directory``: render, run LIGGGHTS, parse into ``dem.npz``.
 
     ``previous`` is the directory of the step before (its ``restart.bin`` and plate position are
-    the start of this one); ``None`` starts from the pack.
+    the start of this one); ``None`` starts from the pack. ``plates`` gives deformed plate faces (full
+    precision STL); ``None`` gives flat plates of ``dem.plate_cells`` squared cells. ``tag`` names the mesh
+    fixes, so it must differ from the tag of the step restarted from (new fix IDs make LIGGGHTS read the new
+    STL files instead of the meshes stored in the restart file).
     """
     settings = step_settings(case, pack.radii, closure_pressure)
     cells = case.dem.plate_cells
@@ -285,11 +465,29 @@ def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, t
             top_z = float(prev["top_z"])
         restart = "restart.in.bin"
     lx, ly = case.plates.length_x, case.plates.length_y
-    write_plate_stl(directory / "bottom.stl", lx, ly, np.zeros((cells + 1, cells + 1)))
-    write_plate_stl(directory / "top.stl", lx, ly, np.full((cells + 1, cells + 1), top_z))
-    atomic_write_text(directory / "deck.in", render_deck(case, settings, tag, top_z, restart))
+    if plates is None:
+        write_plate_stl(directory / "bottom.stl", lx, ly, np.zeros((cells + 1, cells + 1)))
+        write_plate_stl(directory / "top.stl", lx, ly, np.full((cells + 1, cells + 1), top_z))
+    else:
+        write_triangle_stl(directory / "bottom.stl",
+                           patch_triangles(plates.bottom_points, plates.bottom_heights, lx, ly))
+        write_triangle_stl(directory / "top.stl", patch_triangles(plates.top_points, plates.top_offsets, lx, ly, top_z))
+    damping = None
+    if plates is not None:
+        # drag time scale of one hold check on a grain of mean mass (see the deck)
+        mass = case.proppant.density * case.dem.density_scale * 4.0 / 3.0 * math.pi * float(np.mean(pack.radii**3))
+        damping = mass / (settings.check_interval * settings.timestep)
+    atomic_write_text(directory / "deck.in", render_deck(case, settings, tag, top_z, restart, damping,
+                                                         settle=plates is not None))
     seconds = run_liggghts(directory, case.dem.mpi_ranks)
     result = parse_step(directory, settings, bottom_z=0.0)
+    if plates is not None:
+        result |= {"plate_bottom_points": np.asarray(plates.bottom_points, float).reshape(-1, 2),
+                   "plate_bottom_heights": np.asarray(plates.bottom_heights, float),
+                   "plate_top_points": np.asarray(plates.top_points, float).reshape(-1, 2),
+                   "plate_top_offsets": np.asarray(plates.top_offsets, float),
+                   "plate_shift_bottom": np.float64(plates.shift_bottom),
+                   "plate_shift_top": np.float64(plates.shift_top)}
     atomic_save_npz(directory / "dem.npz", **result)
     return {
         "closure_pressure": closure_pressure,
@@ -298,6 +496,7 @@ def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, t
         "steps": int(result["steps"]),
         "force_error": float(result["force_error"]),
         "kinetic_ratio": float(result["kinetic_ratio"]),
+        "width_at_target": float(result["width_at_target"]),
         "liggghts_seconds": seconds,
         "grains": int(result["radius"].size),
         "wall_contacts": int(result["wall_contact_force"].shape[0]),

@@ -1,0 +1,593 @@
+"""Coupling of the FE rock plates (stages/rock.py) to the DEM (stages/dem.py) at each closure pressure.
+
+The split of the deformation (docs/coupling.md has the derivation and the checks):
+
+* The DEM's Hertz grain-plate contact, with the rock's E and nu as the plate material, carries the local
+  indentation of each contact: the Hertz approach is the approach of the grain centre to the plate measured
+  from far away, so it contains the contact's whole own displacement field of a half-space.
+* The FE plate carries the deformation at mesh scale and above: each contact force is spread over a patch of
+  ``coupling.patch_cells`` face cells, and the plate is solved with the far face held.
+* The DEM plate surface under grain k is the FE face displacement *minus the contact's own FE response*
+  (F_k times the FE's self-compliance at x_k), i.e. the field of all the other contacts and of the plate's
+  body. Nothing is counted twice: a contact's own field is in its Hertz approach only, every other contact's
+  field and the body compression are in the plate surface only.
+
+The own FE response of a contact at any position comes from the plate's unit response (the *kernel*: an FE
+solve with a unit load at a centre node, stage ``rock-kernel``), moved to the contact and scaled by a sub-cell
+factor fitted to two more solves a quarter and half a cell off the node. What the plate's sides add near them
+is not removed (Hertz is a half-space; with rollers the mirror images are the periodic neighbours).
+
+The DEM plate surface is one flat patch per grain near the plate (its periodic Voronoi cell, ``dem.patch_*``)
+at that grain's height: the field of the other contacts under a loaded grain, the FE field under the others.
+LIGGGHTS then makes one contact per grain and plate (a triangulated height grid gives several in every
+concave spot). Each face's mean is taken off its patches, so that the DEM's plate z is the aperture and the
+servo does not travel the plates' body compression every iteration. The iteration is relaxed with Aitken's
+dynamic factor (:func:`relax`): on soft rock the plain iteration oscillates or runs away.
+
+Loop at one closure pressure (all stages cached in ``<run>/coupling/stages/``; the per-pressure result is the
+outer stage ``dem-<tag>`` of the run's own workspace)::
+
+    dem-<tag>-i0   LIGGGHTS from the previous pressure's restart with the previous pressure's plates
+    rock-<tag>-i0  contact forces -> FE solve of top and bottom plate -> patch heights for the next DEM run
+    dem-<tag>-i1   LIGGGHTS from dem-<tag>-i0's restart with the new (relaxed) plates (new mesh fix IDs)
+    ...            until the width change of a full step < coupling.tolerance, or coupling.max_iterations
+
+File formats (all npz, SI units) are listed in docs/coupling.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..case import Case
+from ..pack import Pack
+from ..workspace import StageRecord, Workspace, atomic_save_npz, data_hash
+from . import dem, metrics, rock
+
+KERNEL_OUTPUT = "kernel.npz"
+ROCK_OUTPUT = "coupling.npz"
+HISTORY_OUTPUT = "history.npz"
+OUTPUTS = ("dem.npz", "restart.bin", ROCK_OUTPUT, HISTORY_OUTPUT)
+PLATES = ("top", "bottom")
+MESH_ID = {"top": 0, "bottom": 1}  # order of the meshes in the deck's wall/gran fix
+
+NEAR_GAP = 0.5  # grains closer to a plate than this fraction of the mean diameter get their own patch
+
+
+# ----------------------------------------------------------------------------------------------------------
+# settings
+# ----------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The coupling numbers of one case (SI)."""
+
+    cells: tuple[int, int, int]
+    grading: float
+    support: str
+    patch_radius: float  # m, radius of each contact's FE load patch
+    tolerance: float
+    max_iterations: int
+    relaxation: float
+    acceleration: bool
+    python: str | None
+
+
+def settings(case: Case) -> Settings:
+    c = case.coupling
+    cells = c.rock_cells(case.plates)
+    cell = max(case.plates.length_x / cells[0], case.plates.length_y / cells[1])
+    return Settings(cells=cells, grading=c.grading, support=c.support, patch_radius=c.patch_cells * cell,
+                    tolerance=c.tolerance,
+                    max_iterations=c.max_iterations, relaxation=c.relaxation, acceleration=c.acceleration,
+                    python=c.python)
+
+
+def hashed_inputs(case: Case) -> dict[str, Any]:
+    """What the coupled stages read from the case (the interpreter's path is not part of the result)."""
+    section = case.section("coupling")
+    section.pop("python", None)
+    return {"coupling": section, "rock_cells": list(case.coupling.rock_cells(case.plates))}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the plate's unit response (kernel)
+# ----------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """The FE plate's own response to one contact at mesh scale, for any contact position (docs/coupling.md).
+
+    ``depression`` is ``-u_z`` of the contact face (m/N, positive into the plate) under a unit load spread over
+    the coupling's patch at the centre node ``(xc, yc)``. A load at ``p`` has the own response
+    ``f(p) D(x - p)``: the centre response moved to ``p`` and scaled by the sub-cell factor
+    ``f = g(xi) g(eta)`` of the load's position in its face cell, ``g(s) = 1 - a sin^2(pi s) - b sin^2(2 pi s)``.
+    What the plate's sides add to a contact near them (mirror images for rollers, the extra compliance of a
+    free side) is not part of it: the Hertz contact is a half-space, so that part stays with the FE plate.
+    """
+
+    face_x: np.ndarray
+    face_y: np.ndarray
+    depression: np.ndarray  # (ny+1, nx+1)
+    xc: float
+    yc: float
+    a: float
+    b: float
+
+    @property
+    def self_node(self) -> float:
+        """Self-compliance (m/N) of a load at a node."""
+        return float(self._sample(np.zeros(1), np.zeros(1))[0])
+
+    @classmethod
+    def load(cls, path: Path) -> Kernel:
+        with np.load(path) as k:
+            return cls(k["face_x"], k["face_y"], k["depression"], float(k["xc"]), float(k["yc"]), float(k["a"]),
+                       float(k["b"]))
+
+    def _sample(self, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+        """Bilinear value of the centre-load depression at offsets (dx, dy) from the load; 0 off the grid."""
+        return _bilinear(self.face_x, self.face_y, self.depression, self.xc + dx, self.yc + dy, outside=0.0)
+
+    def subcell(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        hx = self.face_x[1] - self.face_x[0]
+        hy = self.face_y[1] - self.face_y[0]
+        xi = np.mod((np.asarray(px) - self.face_x[0]) / hx, 1.0)
+        eta = np.mod((np.asarray(py) - self.face_y[0]) / hy, 1.0)
+        return _subcell_g(xi, self.a, self.b) * _subcell_g(eta, self.a, self.b)
+
+    def response(self, px: np.ndarray, py: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Own depression (m/N) at (x, y) of unit loads at (px, py) (arrays broadcast together)."""
+        px, py, x, y = np.broadcast_arrays(*(np.asarray(v, float) for v in (px, py, x, y)))
+        return self.subcell(px, py) * self._sample(x - px, y - py)
+
+    def self_compliance(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """Own depression (m/N) at each load point."""
+        return self.response(px, py, px, py)
+
+
+def _subcell_g(s: np.ndarray, a: float, b: float) -> np.ndarray:
+    return 1.0 - a * np.sin(np.pi * s) ** 2 - b * np.sin(2.0 * np.pi * s) ** 2
+
+
+def _bilinear(gx: np.ndarray, gy: np.ndarray, field: np.ndarray, x: np.ndarray, y: np.ndarray,
+              outside: float | None = None) -> np.ndarray:
+    """Bilinear interpolation of a node field (ny+1, nx+1) on a uniform grid; ``outside`` off the grid
+    (None: clamp to the grid)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    nx, ny = gx.size - 1, gy.size - 1
+    hx, hy = (gx[-1] - gx[0]) / nx, (gy[-1] - gy[0]) / ny
+    sx, sy = (x - gx[0]) / hx, (y - gy[0]) / hy
+    tol = 1e-9
+    off = (sx < -tol) | (sx > nx + tol) | (sy < -tol) | (sy > ny + tol)
+    sx, sy = np.clip(sx, 0.0, nx), np.clip(sy, 0.0, ny)
+    i = np.minimum(np.floor(sx).astype(np.int64), nx - 1)
+    j = np.minimum(np.floor(sy).astype(np.int64), ny - 1)
+    fx, fy = sx - i, sy - j
+    value = ((1 - fx) * (1 - fy) * field[j, i] + fx * (1 - fy) * field[j, i + 1]
+             + (1 - fx) * fy * field[j + 1, i] + fx * fy * field[j + 1, i + 1])
+    if outside is not None:
+        value = np.where(off, outside, value)
+    return value
+
+
+def _rock_args(case: Case, st: Settings, points: np.ndarray, forces: np.ndarray, youngs: float | None = None
+               ) -> dict[str, Any]:
+    return dict(length_x=case.plates.length_x, length_y=case.plates.length_y, thickness=case.plates.thickness,
+                cells=np.array(st.cells), grading=st.grading, youngs_modulus=youngs or case.rock.youngs_modulus,
+                poisson_ratio=case.rock.poisson_ratio, support=st.support,
+                contact_points=np.asarray(points, float).reshape(-1, 2),
+                contact_forces=np.asarray(forces, float).reshape(-1, 3),
+                patch_radius=np.full(len(points), st.patch_radius))
+
+
+def _run_rock(jobs: dict[str, dict[str, Any]], root: Path, python: str | None) -> dict[str, dict[str, Any]]:
+    """Run rock stages in sub-folders of ``root`` (two at a time) and return their outputs by name."""
+
+    def one(name: str) -> dict[str, Any]:
+        folder = root / name
+        folder.mkdir(parents=True, exist_ok=True)
+        rock.write_rock_input(folder, **jobs[name])
+        try:
+            return rock.run_rock_stage(folder, python=python)
+        except rock.RockStageError as exc:  # reported like any failing solver (pwf exits 1 and names the log)
+            raise dem.SolverError(str(exc).splitlines()[0]) from exc
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return dict(zip(jobs, pool.map(one, jobs), strict=True))
+
+
+def kernel_stage(directory: Path, case: Case) -> dict[str, Any]:
+    """Unit-load FE solves that give the plate's own response to one contact anywhere (``kernel.npz``).
+
+    Three solves with a unit compressive load on the coupling's patch: at the centre node (the kernel), and a
+    quarter and a half cell off it in x (the sub-cell factor g). A fourth, half a cell from the side y = 0,
+    is kept for the record (``side_self``: how much more compliant the plate is there).
+    """
+    st = settings(case)
+    nx, ny, _ = st.cells
+    lx, ly = case.plates.length_x, case.plates.length_y
+    hx, hy = lx / nx, ly / ny
+    xc, yc = (nx // 2) * hx, (ny // 2) * hy
+    where = {"node": (xc, yc), "quarter": (xc + 0.25 * hx, yc), "half": (xc + 0.5 * hx, yc),
+             "side": (xc, 0.5 * hy)}
+    unit = np.array([[0.0, 0.0, -1.0]])
+    jobs = {name: _rock_args(case, st, np.array([p]), unit) for name, p in where.items()}
+    start = time.perf_counter()
+    out = _run_rock(jobs, directory, st.python)
+    seconds = time.perf_counter() - start
+    face_x, face_y = out["node"]["face_x"], out["node"]["face_y"]
+    depression = -out["node"]["face_u"][:, :, 2]
+    c = float(-out["node"]["contact_uz"][0])
+    g_quarter = float(-out["quarter"]["contact_uz"][0]) / c
+    g_half = float(-out["half"]["contact_uz"][0]) / c
+    a = 1.0 - g_half
+    b = 1.0 - 0.5 * a - g_quarter
+    side = float(-out["side"]["contact_uz"][0])
+    atomic_save_npz(directory / KERNEL_OUTPUT, face_x=face_x, face_y=face_y, depression=depression,
+                    xc=np.float64(face_x[nx // 2]), yc=np.float64(face_y[ny // 2]), a=np.float64(a),
+                    b=np.float64(b), self_node=np.float64(c), g_quarter=np.float64(g_quarter),
+                    g_half=np.float64(g_half), side_self=np.float64(side),
+                    patch_radius=np.float64(st.patch_radius), youngs_modulus=np.float64(case.rock.youngs_modulus),
+                    poisson_ratio=np.float64(case.rock.poisson_ratio), cells=np.array(st.cells),
+                    support=np.array(st.support))
+    return {"self_compliance": c, "g_quarter": g_quarter, "g_half": g_half, "side_self": side,
+            "rock_seconds": seconds, "solve_seconds": [float(o["solve_seconds"]) for o in out.values()]}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# one coupling iteration: DEM contact forces -> FE plates -> patch heights for the next DEM run
+# ----------------------------------------------------------------------------------------------------------
+
+
+def merge_grain_contacts(points: np.ndarray, forces: np.ndarray, grains: np.ndarray, lx: float, ly: float
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One contact per grain and plate: a grain that touches two triangles of a plate mesh gets one contact at
+    the force-weighted mean point (periodic in x and y) carrying the sum of the forces."""
+    uniq, inverse = np.unique(grains, return_inverse=True)
+    weight = np.abs(forces[:, 2]) + 1e-300
+    total = np.zeros((uniq.size, 3))
+    np.add.at(total, inverse, forces)
+    out = np.zeros((uniq.size, 2))
+    for axis, length in ((0, lx), (1, ly)):
+        angle = 2.0 * np.pi * points[:, axis] / length
+        c, s = np.zeros(uniq.size), np.zeros(uniq.size)
+        np.add.at(c, inverse, weight * np.cos(angle))
+        np.add.at(s, inverse, weight * np.sin(angle))
+        out[:, axis] = np.mod(np.arctan2(s, c), 2.0 * np.pi) * length / (2.0 * np.pi)
+    return np.clip(out, 0.0, [lx, ly]), total, uniq
+
+
+def _used_plates(d: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """The plate patches a DEM step ran with (none for flat plates: every height 0)."""
+    if "plate_bottom_points" not in d.files:
+        empty = np.zeros((0, 2))
+        return empty, np.zeros(0), empty, np.zeros(0), 0.0, 0.0
+    return (d["plate_bottom_points"], d["plate_bottom_heights"], d["plate_top_points"], d["plate_top_offsets"],
+            float(d["plate_shift_bottom"]), float(d["plate_shift_top"]))
+
+
+def rock_iteration(directory: Path, case: Case, kernel: Kernel, dem_dir: Path) -> dict[str, Any]:
+    """Contact forces of one DEM run -> both plates' FE solves -> ``coupling.npz`` (docs/coupling.md)."""
+    st = settings(case)
+    lx, ly = case.plates.length_x, case.plates.length_y
+    grain, rock_mat = case.proppant, case.rock
+    e_star = metrics.effective_modulus(grain.youngs_modulus, grain.poisson_ratio, rock_mat.youngs_modulus,
+                                       rock_mat.poisson_ratio)
+    share = metrics.plate_share(grain.youngs_modulus, grain.poisson_ratio, rock_mat.youngs_modulus,
+                                rock_mat.poisson_ratio)
+    with np.load(dem_dir / "dem.npz") as d:
+        data = {k: d[k] for k in d.files}
+        used = _used_plates(d)
+    used_points = {"bottom": used[0], "top": used[2]}
+    used_heights = {"bottom": used[1], "top": used[3]}
+    shift_bottom, shift_top = used[4], used[5]
+    target = float(data["target_force"])
+    order = {int(g): n for n, g in enumerate(data["grain_id"])}
+    radius_of = data["radius"]
+    position = data["position"]
+    plate_z = float(data["width_at_target"])  # the servo's plate z (bottom_z is 0), at the target force
+    jobs: dict[str, dict[str, Any]] = {}
+    contacts: dict[str, dict[str, np.ndarray]] = {}
+    for plate in PLATES:
+        sel = (data["wall_contact_mesh"] == MESH_ID[plate]) & (np.abs(data["wall_contact_force"][:, 2]) > 0.0)
+        xy, on_plate, grains = merge_grain_contacts(
+            data["wall_contact_point"][sel, :2], -data["wall_contact_force"][sel],  # the DEM's force is on the grain
+            np.array([order[int(g)] for g in data["wall_contact_grain"][sel]], dtype=np.int64), lx, ly)
+        if plate == "top":
+            on_plate[:, 2] *= -1.0  # mirror z into the plate-local frame (contact face z = 0, body below)
+        total = -on_plate[:, 2].sum()
+        scale = target / total if total > 0 else 1.0  # the held state within dem.force_tolerance, at target
+        on_plate *= scale
+        contacts[plate] = {"xy": xy, "force": on_plate, "grain": grains, "scale": np.float64(scale)}
+        jobs[plate] = _rock_args(case, st, xy, on_plate)
+    start = time.perf_counter()
+    out = _run_rock(jobs, directory, st.python)
+    rock_seconds = time.perf_counter() - start
+
+    mean_d = float(np.mean(2.0 * radius_of))
+    grain_xy = np.mod(position[:, :2], [lx, ly])
+    result: dict[str, Any] = {"target_force": np.float64(target), "plate_force": data["plate_force"],
+                              "dem_width": data["width"], "dem_width_at_target": np.float64(plate_z),
+                              "used_shift_bottom": np.float64(shift_bottom), "used_shift_top": np.float64(shift_top),
+                              "rock_seconds": np.float64(rock_seconds), "patch_radius": np.float64(st.patch_radius)}
+    means: dict[str, float] = {}
+    patches: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    summary: dict[str, metrics.Roughness] = {}
+    for plate in PLATES:
+        o, c = out[plate], contacts[plate]
+        face_x, face_y, face_u = o["face_x"], o["face_y"], o["face_u"]
+        means[plate] = metrics.face_mean(face_x, face_y, face_u[:, :, 2])
+        # grains near this plate in the geometry the DEM step used (DEM frame: bottom face near z = 0)
+        surface_z = dem.patch_height_at(used_points[plate], used_heights[plate], lx, ly, grain_xy)
+        if plate == "bottom":
+            gap = position[:, 2] - radius_of - surface_z
+        else:
+            gap = plate_z + surface_z - position[:, 2] - radius_of
+        near = np.setdiff1d(np.flatnonzero(gap < NEAR_GAP * mean_d), c["grain"])
+        near_xy = grain_xy[near]
+        normal = -c["force"][:, 2]
+        # the plate under each contact without the contact's own FE response; under the other grains the FE field
+        own = normal * kernel.self_compliance(c["xy"][:, 0], c["xy"][:, 1])
+        others = _bilinear(face_x, face_y, face_u[:, :, 2], c["xy"][:, 0], c["xy"][:, 1]) + own
+        near_u = _bilinear(face_x, face_y, face_u[:, :, 2], near_xy[:, 0], near_xy[:, 1])
+        patches[plate] = (np.vstack([c["xy"], near_xy]), np.concatenate([others, near_u]),
+                          np.concatenate([c["grain"], near]))
+        hertz = share * metrics.hertz_approach(normal, radius_of[c["grain"]], e_star)
+        embedded = others - hertz  # face u_z under each grain: field of the others + own Hertz indentation
+        rough = metrics.roughness(face_x, face_y, face_u[:, :, 2], c["xy"], embedded)
+        summary[plate] = rough
+        result |= {
+            f"{plate}_contact_xy": c["xy"], f"{plate}_contact_force": c["force"],
+            f"{plate}_contact_grain": c["grain"], f"{plate}_force_scale": c["scale"],
+            f"{plate}_face_u": face_u, f"{plate}_von_mises": o["von_mises_face"],
+            f"{plate}_mean_uz": np.float64(means[plate]), f"{plate}_contact_uz": o["contact_uz"],
+            f"{plate}_own": own, f"{plate}_hertz_plate": hertz, f"{plate}_contact_surface": others,
+            f"{plate}_embedded_uz": embedded, f"{plate}_near_grains": near, f"{plate}_near_xy": near_xy,
+            f"{plate}_near_uz": near_u,
+            f"{plate}_rp": np.float64(rough.rp), f"{plate}_rv": np.float64(rough.rv),
+            f"{plate}_ra": np.float64(rough.ra), f"{plate}_solve_seconds": np.float64(o["solve_seconds"]),
+        }
+    result["face_x"], result["face_y"] = out["bottom"]["face_x"], out["bottom"]["face_y"]
+    transducer = plate_z + shift_top + shift_bottom
+    aperture = metrics.aperture(transducer, means["top"], means["bottom"])
+    # next DEM patches: each face minus its mean (the DEM's plate z is then the aperture); the loop relaxes them
+    nxt: dict[str, np.ndarray] = {}
+    change = 0.0
+    for plate in PLATES:
+        points, u, _ = patches[plate]
+        nxt[plate] = u - means[plate] if plate == "bottom" else means[plate] - u
+        old = dem.patch_height_at(used_points[plate], used_heights[plate], lx, ly, points)
+        if len(points):
+            change = max(change, float(np.abs(nxt[plate] - old).max()))
+    result |= {"transducer_width": np.float64(transducer), "aperture": np.float64(aperture),
+               "next_bottom_points": patches["bottom"][0], "next_bottom_heights": nxt["bottom"],
+               "next_bottom_grains": patches["bottom"][2], "next_top_grains": patches["top"][2],
+               "next_top_points": patches["top"][0], "next_top_offsets": nxt["top"],
+               "next_shift_bottom": np.float64(means["bottom"]), "next_shift_top": np.float64(means["top"]),
+               "surface_change": np.float64(change)}
+    atomic_save_npz(directory / ROCK_OUTPUT, **result)
+    return {"aperture": aperture, "transducer_width": transducer, "rock_seconds": rock_seconds,
+            "surface_change": change, "ra_top": summary["top"].ra, "ra_bottom": summary["bottom"].ra,
+            "contacts_top": int(len(contacts["top"]["xy"])), "contacts_bottom": int(len(contacts["bottom"]["xy"])),
+            "multi_contacts": _multi_contacts(data)}
+
+
+def _multi_contacts(data: dict[str, np.ndarray]) -> int:
+    """Grains with more than one loaded contact on the same plate (a mesh artefact worth watching)."""
+    loaded = np.abs(data["wall_contact_force"][:, 2]) > 0.0
+    keys = data["wall_contact_grain"][loaded] * 2 + data["wall_contact_mesh"][loaded]
+    _, counts = np.unique(keys, return_counts=True)
+    return int(np.sum(counts > 1))
+
+
+def _vector(plates: dem.PlateMeshes, grains: dict[str, np.ndarray]) -> dict[tuple[str, int], float]:
+    """Patch heights by (plate, grain)."""
+    out: dict[tuple[str, int], float] = {}
+    for plate in PLATES:
+        heights = plates.bottom_heights if plate == "bottom" else plates.top_offsets
+        out |= {(plate, int(g)): float(h) for g, h in zip(grains[plate], heights, strict=True)}
+    return out
+
+
+def relax(current: dem.PlateMeshes | None, current_grains: dict[str, np.ndarray] | None, output: dem.PlateMeshes,
+          output_grains: dict[str, np.ndarray], previous_residual: dict[tuple[str, int], float] | None,
+          previous_omega: float, first_omega: float, auto: bool
+          ) -> tuple[dem.PlateMeshes, float, dict[tuple[str, int], float]]:
+    """The next DEM plates from this iteration's input x and the rock stage's output G(x) (docs/coupling.md).
+
+    x_next = x + omega r with the residual r = G(x) - x on the patches both have (a grain's new patch takes
+    G(x)). omega is Aitken's dynamic relaxation factor (Irons and Tuck; as in partitioned fluid-structure
+    coupling): omega_k = -omega_(k-1) r_(k-1).(r_k - r_(k-1)) / |r_k - r_(k-1)|^2, limited to [0.05, 2]; the
+    first iteration at a pressure uses ``first_omega``. It damps the oscillating mode in which neighbouring
+    grains take the load from each other through the soft plate (a plain iteration diverges there on soft rock)
+    and speeds up slow monotone modes. Returns the plates, omega and the residual.
+    """
+    if current is None or current_grains is None:
+        return output, 1.0, {}
+    x, gx = _vector(current, current_grains), _vector(output, output_grains)
+    residual = {k: gx[k] - x[k] for k in gx if k in x}
+    omega = first_omega
+    if auto and previous_residual:
+        common = [k for k in residual if k in previous_residual]
+        r1 = np.array([previous_residual[k] for k in common])
+        r2 = np.array([residual[k] for k in common])
+        d = r2 - r1
+        if common and float(d @ d) > 0.0:
+            omega = float(np.clip(-previous_omega * float(r1 @ d) / float(d @ d), 0.05, 2.0))
+        else:
+            omega = previous_omega
+    heights = {}
+    for plate in PLATES:
+        values = []
+        for g in output_grains[plate]:
+            key = (plate, int(g))
+            values.append(x[key] + omega * residual[key] if key in residual else gx[key])
+        heights[plate] = np.array(values)
+    nxt = dataclasses.replace(output, bottom_heights=heights["bottom"], top_offsets=heights["top"])
+    return nxt, omega, residual
+
+
+def plate_grains(coupling_npz: Path) -> dict[str, np.ndarray]:
+    with np.load(coupling_npz) as c:
+        return {plate: c[f"next_{plate}_grains"] for plate in PLATES}
+
+
+def next_plates(coupling_npz: Path) -> dem.PlateMeshes:
+    """The DEM plate patches a rock iteration produced for the next DEM run."""
+    with np.load(coupling_npz) as c:
+        return dem.PlateMeshes(bottom_points=c["next_bottom_points"], bottom_heights=c["next_bottom_heights"],
+                               top_points=c["next_top_points"], top_offsets=c["next_top_offsets"],
+                               shift_bottom=float(c["next_shift_bottom"]), shift_top=float(c["next_shift_top"]))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the loop at one closure pressure
+# ----------------------------------------------------------------------------------------------------------
+
+
+def inner_workspace(ws: Workspace) -> Workspace:
+    """The cache of the coupling's kernel and iteration stages (``<run>/coupling/stages``)."""
+    return Workspace(ws.root / "coupling")
+
+
+def kernel_inputs(case: Case) -> dict[str, Any]:
+    return {k: case.section(k) for k in ("rock", "plates")} | hashed_inputs(case)
+
+
+def pressure_stage(directory: Path, inner: Workspace, case: Case, pack: Pack, tag: str, pressure: float,
+                   previous: StageRecord | None, upstream: StageRecord,
+                   log: Callable[[str], None] = lambda _m: None) -> dict[str, Any]:
+    """All coupling iterations at one closure pressure; the final state and the history go to ``directory``.
+
+    ``previous`` is the outer stage of the pressure before (None: start from the pack with flat plates),
+    ``upstream`` the record the outer stage depends on (for the inner stages' keys). When a solver fails, its
+    logs are copied into ``directory`` too (the failed inner stage keeps its own).
+    """
+    started = time.time()
+    try:
+        return _pressure_loop(directory, inner, case, pack, tag, pressure, previous, upstream, log)
+    except Exception:
+        _copy_failed_logs(inner, directory, started)
+        raise
+
+
+def _copy_failed_logs(inner: Workspace, directory: Path, since: float) -> None:
+    """The solver logs of inner stages that started after ``since`` and are not done, into ``directory``."""
+    for stage_dir in inner.stages.iterdir():
+        if not stage_dir.is_dir() or (stage_dir / "done.json").exists() or stage_dir.stat().st_mtime < since - 1:
+            continue
+        logs = [*stage_dir.glob("*.out"), *stage_dir.glob("*.log"), *stage_dir.glob("*/*.log")]
+        for log_file in logs:
+            name = log_file.name if log_file.parent == stage_dir else f"{log_file.parent.name}_{log_file.name}"
+            shutil.copyfile(log_file, directory / name)
+
+
+def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, tag: str, pressure: float,
+                   previous: StageRecord | None, upstream: StageRecord, log: Callable[[str], None]) -> dict[str, Any]:
+    st = settings(case)
+    kernel_record = inner.stage("rock-kernel", inputs=kernel_inputs(case), upstream=[],
+                                run=lambda d: kernel_stage(d, case), outputs=[KERNEL_OUTPUT])
+    if not kernel_record.cached:
+        log(f"rock kernel (unit-load FE solves): {kernel_record.seconds:.1f} s, self-compliance "
+            f"{kernel_record.info['self_compliance']:.3e} m/N")
+    kernel = Kernel.load(kernel_record.path(KERNEL_OUTPUT))
+    base_inputs = {k: case.section(k) for k in ("proppant", "rock", "plates", "dem")} | hashed_inputs(case) | {
+        "closure_pressure": pressure}
+    if previous is None:
+        plates, grains_now, dem_prev = None, None, None
+    else:  # the previous pressure's plates as they are (scaling them by p / p_prev fails when the contacts change)
+        plates = next_plates(previous.path(ROCK_OUTPUT))
+        grains_now, dem_prev = plate_grains(previous.path(ROCK_OUTPUT)), previous.directory
+    chain: list[StageRecord] = [upstream, kernel_record]
+    rows: list[dict[str, Any]] = []
+    omega, residual_prev = 1.0, None
+    converged, reason = False, "max_iterations"
+    dem_record = rock_record = None
+    for k in range(st.max_iterations):
+        dem_record = inner.stage(
+            f"dem-{tag}-i{k}", inputs=base_inputs | {"iteration": k, "plates": _plates_key(plates)},
+            upstream=chain,
+            run=lambda d, prev=dem_prev, pl=plates, k=k: dem.run_step(d, case, pack, pressure, f"{tag}_i{k}", prev, pl),
+            outputs=list(dem.OUTPUTS))
+        rock_record = inner.stage(
+            f"rock-{tag}-i{k}", inputs=base_inputs | {"iteration": k}, upstream=[dem_record, kernel_record],
+            run=lambda d, dd=dem_record.directory: rock_iteration(d, case, kernel, dd), outputs=[ROCK_OUTPUT])
+        info_d, info_r = dem_record.info, rock_record.info
+        change = abs(info_r["aperture"] - rows[-1]["aperture"]) if rows else float("nan")
+        # the width change of a full step: the step to this iteration's plates was omega times the residual
+        residual = change / min(1.0, omega) if rows else float("nan")
+        rows.append({"iteration": k, "aperture": info_r["aperture"], "transducer_width": info_r["transducer_width"],
+                     "dem_width": info_d["width"], "dem_width_at_target": info_d["width_at_target"],
+                     "width_change": change, "residual": residual, "relaxation": omega,
+                     "surface_change": info_r["surface_change"],
+                     "plate_force": _plate_force(dem_record), "held": info_d["held"], "dem_steps": info_d["steps"],
+                     "dem_seconds": dem_record.seconds, "rock_seconds": info_r["rock_seconds"],
+                     "multi_contacts": info_r["multi_contacts"],
+                     "cached": dem_record.cached and rock_record.cached})
+        how = "reused" if rows[-1]["cached"] else f"dem {dem_record.seconds:.1f} s, rock {rock_record.seconds:.1f} s"
+        log(f"coupling {tag} i{k}: {how}; aperture {info_r['aperture'] * 1e3:.5f} mm, width change "
+            f"{change * 1e6:.3g} um (relaxation {omega:.2f}, residual {residual * 1e6:.3g} um)"
+            + ("" if info_d["held"] else ", DEM NOT held"))
+        if not info_d["held"]:
+            reason = "dem_not_held"
+            break
+        if k > 0 and residual < st.tolerance:
+            converged, reason = True, "tolerance"
+            break
+        chain = [dem_record, rock_record]
+        output = next_plates(rock_record.path(ROCK_OUTPUT))
+        output_grains = plate_grains(rock_record.path(ROCK_OUTPUT))
+        plates, omega, residual_prev = relax(plates, grains_now, output, output_grains, residual_prev, omega,
+                                             st.relaxation if k == 0 else omega, st.acceleration and k > 0)
+        grains_now, dem_prev = output_grains, dem_record.directory
+    assert dem_record is not None and rock_record is not None
+    for name in ("dem.npz", "restart.bin"):
+        shutil.copyfile(dem_record.path(name), directory / name)
+    shutil.copyfile(rock_record.path(ROCK_OUTPUT), directory / ROCK_OUTPUT)
+    history = {key: np.array([r[key] for r in rows]) for key in rows[0]}
+    atomic_save_npz(directory / HISTORY_OUTPUT, **history, converged=np.bool_(converged), reason=np.array(reason),
+                    tolerance=np.float64(st.tolerance), max_iterations=np.int64(st.max_iterations),
+                    closure_pressure=np.float64(pressure))
+    final = rows[-1]
+    info = dict(dem_record.info)
+    info |= {"closure_pressure": pressure, "width": final["aperture"], "dem_width": info_d["width"],
+             "aperture": final["aperture"], "transducer_width": final["transducer_width"],
+             "coupling_iterations": len(rows), "coupling_converged": converged, "coupling_stop": reason,
+             "coupling_residual": final["residual"], "rock_seconds": float(sum(r["rock_seconds"] for r in rows)),
+             "dem_seconds": float(sum(r["dem_seconds"] for r in rows)),
+             "kernel_self_compliance": kernel_record.info["self_compliance"]}
+    return info
+
+
+def _plates_key(plates: dem.PlateMeshes | None) -> str | None:
+    """A content hash of the plate patches a DEM run starts with (part of its stage key)."""
+    if plates is None:
+        return None
+    return data_hash({f.name: getattr(plates, f.name) for f in dataclasses.fields(plates)})
+
+
+def _plate_force(record: StageRecord) -> float:
+    with np.load(record.path("dem.npz")) as d:
+        return float(d["plate_force"])
+
+
+def load_history(record: StageRecord) -> dict[str, np.ndarray]:
+    with np.load(record.path(HISTORY_OUTPUT)) as h:
+        return {k: h[k] for k in h.files}
+
+
+def with_rock(case: Case, youngs_modulus: float) -> Case:
+    """The case with another rock modulus (for sweeps and tests)."""
+    return dataclasses.replace(case, rock=dataclasses.replace(case.rock, youngs_modulus=youngs_modulus))
