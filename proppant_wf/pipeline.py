@@ -15,7 +15,7 @@ import numpy as np
 from . import materials
 from . import pack as packing
 from .case import Case
-from .stages import coupling, dem
+from .stages import coupling, dem, permeability
 from .units import format_quantity
 from .workspace import StageRecord, Workspace, atomic_save_npz
 
@@ -57,6 +57,7 @@ class RunResult:
     seating: StageRecord
     steps: list[StageRecord]
     reference: list[StageRecord] = field(default_factory=list)  # seating + steps between rigid plates, or []
+    flow: list[StageRecord] = field(default_factory=list)  # one permeability stage per closure pressure, or []
 
     @property
     def coupled(self) -> bool:
@@ -94,7 +95,8 @@ def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.P
         steel = dataclasses.replace(case, rock=materials.ROCKS["steel"])
         reference = _closure_steps(ws, steel, pack, pack_record, pressures, progress, False, "reference-")
 
-    result = RunResult(case, ws, pack_record, records[0], records[1:], reference)
+    flow_records = _flow_steps(ws, case, records[1:], progress)
+    result = RunResult(case, ws, pack_record, records[0], records[1:], reference, flow_records)
     from . import results
 
     progress.start("results")
@@ -151,6 +153,30 @@ def _closure_steps(ws: Workspace, case: Case, pack: packing.Pack, pack_record: S
         progress.done(label, record, _detail(record, coupled))
         records.append(record)
         previous = record
+    return records
+
+
+def _flow_steps(ws: Workspace, case: Case, steps: list[StageRecord], progress: Progress) -> list[StageRecord]:
+    """The permeability of each compressed pack (warm-started from the pressure before)."""
+    flow = permeability.controls(case)
+    if not flow.enabled:
+        return []
+    inputs = {"flow": dataclasses.asdict(flow), "plates": case.section("plates")}
+    records: list[StageRecord] = []
+    for step in steps:
+        tag = step.name.removeprefix("dem-")
+        label = f"flow {tag} ({'+'.join(flow.backends)}, {flow.voxel * 1e3:g} mm voxels)"
+        progress.start(label)
+        previous = records[-1].directory if records else None
+        record = ws.stage(
+            f"flow-{tag}", inputs=inputs, upstream=[step],
+            run=lambda d, st=step, prev=previous: permeability.run_flow(d, case, st.path("dem.npz"), None, prev),
+            outputs=[permeability.OUTPUT, "mask.npy"],
+        )
+        info = record.info
+        progress.done(label, record,
+                      f"k {info['k'] * 1e12:.4g} um2, conductivity {info['conductivity_mD_ft']:.4g} mD*ft")
+        records.append(record)
     return records
 
 

@@ -42,6 +42,8 @@ CSV_COLUMNS = (
     "Rp_top_mm", "Rv_top_mm", "Ra_top_mm", "Rp_bottom_mm", "Rv_bottom_mm", "Ra_bottom_mm",
     "max_von_mises_top_MPa", "max_von_mises_bottom_MPa",
     "coupling_iterations", "coupling_converged", "coupling_residual_um", "rock_seconds",
+    # the flow stage (docs/flow.md): k over the whole pore domain between the faces (paper Eq. 7), k*w (Eq. 1)
+    "kx_um2", "ky_um2", "porosity", "conductivity_um2_cm", "conductivity_mD_ft", "flow_backend_difference",
 )
 
 
@@ -118,15 +120,35 @@ def rows(result: RunResult) -> list[dict[str, object]]:
                 row[f"max_von_mises_{plate}_MPa"] = nan
             row |= {"coupling_iterations": 0, "coupling_converged": False, "coupling_residual_um": nan,
                     "rock_seconds": 0.0}
+        row |= _flow_row(result, n)
         out.append(row)
     return out
+
+
+def _flow_row(result: RunResult, n: int) -> dict[str, object]:
+    """Permeability and conductivity of the n-th closure pressure (NaN without a flow stage)."""
+    nan = float("nan")
+    if not result.flow:
+        return {k: nan for k in ("kx_um2", "ky_um2", "porosity", "conductivity_um2_cm", "conductivity_mD_ft",
+                                 "flow_backend_difference")}
+    info = result.flow[n].info
+    backends = info["backends"].values()
+    return {
+        "kx_um2": float(np.mean([b.get("kx", nan) for b in backends])) * 1e12,
+        "ky_um2": float(np.mean([b.get("ky", nan) for b in backends])) * 1e12,
+        "porosity": float(info["porosity"]),
+        "conductivity_um2_cm": float(info["conductivity_um2_cm"]),
+        "conductivity_mD_ft": float(info["conductivity_mD_ft"]),
+        "flow_backend_difference": float(info.get("backend_difference", nan)),
+    }
 
 
 def write(result: RunResult) -> None:
     """Write all result files into the run directory (each atomically)."""
     root = result.workspace.root
     # the result files depend only on the stages' outputs: skip the rewrite when none changed
-    key = data_hash({r.name: r.outputs for r in [result.pack, result.seating, *result.steps, *result.reference]})
+    key = data_hash({r.name: r.outputs for r in [result.pack, result.seating, *result.steps, *result.reference,
+                                                  *result.flow]})
     stamp = root / "results.key"
     if stamp.exists() and stamp.read_text() == key and all((root / f).exists() for f in RESULT_FILES):
         return
@@ -134,6 +156,8 @@ def write(result: RunResult) -> None:
     _write_csv(root / "results.csv", table)
     _write_h5(root / "results.h5", result, table)
     _plot_width(root / "width.png", table, result.case.name)
+    if result.flow:
+        _plot_conductivity(root / "conductivity.png", table, result.case.name)
     if result.coupled:
         _plot_faces(root / "maps", result)
     _write_vtk(root / "vtk", result)
@@ -192,6 +216,33 @@ def _write_h5(path: Path, result: RunResult, table: list[dict[str, object]]) -> 
             with np.load(record.path("dem.npz")) as d:
                 for key in d.files:
                     grp.create_dataset(key, data=d[key])
+    tmp.replace(path)
+
+
+def _plot_conductivity(path: Path, table: list[dict[str, object]], title: str) -> None:
+    """Conductivity against closure pressure on a log scale, in mD*ft (µm²·cm on the right)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p = [r["closure_pressure_MPa"] for r in table]
+    kw = [r["conductivity_mD_ft"] for r in table]
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    ax.semilogy(p, kw, "s-", color="tab:red")
+    ax.set_xlabel("closure pressure (MPa)")
+    ax.set_ylabel("fracture conductivity (mD·ft)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, which="both")
+    per = units.UNITS["conductivity"]["mD*ft"] / units.UNITS["conductivity"]["um2*cm"]
+    right = ax.secondary_yaxis("right", functions=(lambda y: y * per, lambda y: y / per))
+    right.set_ylabel("fracture conductivity (µm²·cm)")
+    top = ax.secondary_xaxis("top", functions=(lambda x: x * 1e6 / units.PSI, lambda x: x * units.PSI / 1e6))
+    top.set_xlabel("closure pressure (psi)")
+    fig.tight_layout()
+    tmp = path.with_name(".conductivity.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
     tmp.replace(path)
 
 

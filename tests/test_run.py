@@ -40,12 +40,15 @@ def first_run(tmp_path_factory):
 
 def test_run_writes_the_result_files(first_run):
     _, out, proc = first_run
-    for name in ("results.h5", "results.csv", "width.png"):
+    for name in ("results.h5", "results.csv", "width.png", "conductivity.png"):
         assert (out / name).stat().st_size > 0, name
     header, *rows = (out / "results.csv").read_text().splitlines()
     assert header.split(",")[:3] == ["closure_pressure_MPa", "closure_pressure_psi", "width_mm"]
     assert len(rows) == 4
     psi = [float(r.split(",")[1]) for r in rows]
+    cols = header.split(",")
+    conductivity = [float(r.split(",")[cols.index("conductivity_mD_ft")]) for r in rows]
+    assert all(c > 0 for c in conductivity)  # the flow stage ran at every closure pressure
     assert psi[-1] == pytest.approx(6004.6, rel=1e-4)
     with h5py.File(out / "results.h5") as h5:
         assert "3.8.0" in h5.attrs["version_liggghts"]
@@ -72,7 +75,7 @@ def test_rerun_recomputes_nothing_and_changes_nothing(first_run):
     stamps = {p: p.stat().st_mtime_ns for p in (out / "stages").rglob("dem.npz")}
     proc = pwf("run", str(case_file), "--out", str(out))
     assert proc.returncode == 0
-    assert proc.stderr.count("cached") == 6  # pack, seating, four pressures
+    assert proc.stderr.count("cached") == 10  # pack, seating, four pressures, their four flow stages
     assert (out / "results.csv").read_text() == before
     assert {p: p.stat().st_mtime_ns for p in (out / "stages").rglob("dem.npz")} == stamps
 
