@@ -219,58 +219,55 @@ def _write_h5(path: Path, result: RunResult, table: list[dict[str, object]]) -> 
     tmp.replace(path)
 
 
-def _plot_conductivity(path: Path, table: list[dict[str, object]], title: str) -> None:
-    """Conductivity against closure pressure on a log scale, in mD*ft (µm²·cm on the right)."""
+def _pressure_axes(title: str, ylabel: str):
+    """A figure with closure pressure in MPa below and psi above (matplotlib imported only when plotting)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    p = [r["closure_pressure_MPa"] for r in table]
-    kw = [r["conductivity_mD_ft"] for r in table]
     fig, ax = plt.subplots(figsize=(5.5, 4))
-    ax.semilogy(p, kw, "s-", color="tab:red")
     ax.set_xlabel("closure pressure (MPa)")
-    ax.set_ylabel("fracture conductivity (mD·ft)")
+    ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3, which="both")
-    per = units.UNITS["conductivity"]["mD*ft"] / units.UNITS["conductivity"]["um2*cm"]
-    right = ax.secondary_yaxis("right", functions=(lambda y: y * per, lambda y: y / per))
-    right.set_ylabel("fracture conductivity (µm²·cm)")
     top = ax.secondary_xaxis("top", functions=(lambda x: x * 1e6 / units.PSI, lambda x: x * units.PSI / 1e6))
     top.set_xlabel("closure pressure (psi)")
+    return fig, ax
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
-    tmp = path.with_name(".conductivity.tmp.png")
+    tmp = path.with_name(f".{path.stem}.tmp.png")
     fig.savefig(tmp, dpi=120)
     plt.close(fig)
     tmp.replace(path)
 
 
+def _plot_conductivity(path: Path, table: list[dict[str, object]], title: str) -> None:
+    """Conductivity against closure pressure on a log scale, in mD*ft (µm²·cm on the right)."""
+    fig, ax = _pressure_axes(title, "fracture conductivity (mD·ft)")
+    ax.semilogy([r["closure_pressure_MPa"] for r in table], [r["conductivity_mD_ft"] for r in table], "s-",
+                color="tab:red")
+    per = units.UNITS["conductivity"]["mD*ft"] / units.UNITS["conductivity"]["um2*cm"]
+    right = ax.secondary_yaxis("right", functions=(lambda y: y * per, lambda y: y / per))
+    right.set_ylabel("fracture conductivity (µm²·cm)")
+    _save(fig, path)
+
+
 def _plot_width(path: Path, table: list[dict[str, object]], title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """Aperture (and the transducer width where it differs) against closure pressure."""
+    fig, ax = _pressure_axes(title, "fracture width (mm)")
     p = [r["closure_pressure_MPa"] for r in table]
     w = [r["width_mm"] for r in table]
     t = [r["transducer_width_mm"] for r in table]
-    fig, ax = plt.subplots(figsize=(5.5, 4))
     ax.plot(p, w, "o-", color="tab:blue", label="aperture (flow)")
     if any(abs(a - b) > 1e-12 for a, b in zip(w, t, strict=True)):
         ax.plot(p, t, "s--", color="tab:orange", label="transducer (far faces)")
         ax.legend()
-    ax.set_xlabel("closure pressure (MPa)")
-    ax.set_ylabel("fracture width (mm)")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    top = ax.secondary_xaxis("top", functions=(lambda x: x * 1e6 / units.PSI, lambda x: x * units.PSI / 1e6))
-    top.set_xlabel("closure pressure (psi)")
-    fig.tight_layout()
-    tmp = path.with_name(".width.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
+    _save(fig, path)
 
 
 def _plot_faces(folder: Path, result: RunResult) -> None:
