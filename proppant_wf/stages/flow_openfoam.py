@@ -844,6 +844,10 @@ def permeability(mask: np.ndarray, voxel: float, direction: str = "x", *, case_d
 _LB_ONLY = {"tau", "magic", "check_interval", "max_steps", "dtype", "target", "warm_start", "pin_steps"}
 
 
+# one atomic JSON writer for both backends (it also gives the file the usual permissions)
+from .flow_lbm import _write_json_atomic  # noqa: E402
+
+
 def read_flow_input(stage_dir: str | Path) -> dict[str, Any]:
     """Read ``flow_input.json`` and return it normalised (SI floats, defaults filled in).
 
@@ -924,18 +928,6 @@ def _parse_flow_input(raw: dict[str, Any], path: Path) -> dict[str, Any]:
     if voxel is None or not voxel > 0:
         raise FlowInputError(f"{path}: voxel must be a positive length, got {merged.get('voxel')!r}")
     return {"voxel": voxel, "directions": list(directions), "settings": settings}
-
-
-def _write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2, allow_nan=True)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def run_stage(stage_dir: str | Path) -> dict[str, Any]:
