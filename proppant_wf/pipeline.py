@@ -157,20 +157,30 @@ def _closure_steps(ws: Workspace, case: Case, pack: packing.Pack, pack_record: S
 
 
 def _flow_steps(ws: Workspace, case: Case, steps: list[StageRecord], progress: Progress) -> list[StageRecord]:
-    """The permeability of each compressed pack (warm-started from the pressure before)."""
+    """The permeability of each compressed pack between its deformed faces (warm-started from the pressure
+    before)."""
     flow = permeability.controls(case)
     if not flow.enabled:
         return []
-    inputs = {"flow": dataclasses.asdict(flow), "plates": case.section("plates")}
+    # the thread count does not change k: it is not part of the stage's identity
+    inputs = {"flow": dataclasses.asdict(flow) | {"threads": None}, "plates": case.section("plates"),
+              "faces": "deformed" if case.coupling.enabled else "flat"}
+    upstream_kernel: list[StageRecord] = []
+    kernel_npz: Path | None = None
+    if case.coupling.enabled:
+        kernel = coupling.kernel_record(coupling.inner_workspace(ws), case)
+        upstream_kernel, kernel_npz = [kernel], kernel.path(coupling.KERNEL_OUTPUT)
     records: list[StageRecord] = []
     for step in steps:
         tag = step.name.removeprefix("dem-")
         label = f"flow {tag} ({'+'.join(flow.backends)}, {flow.voxel * 1e3:g} mm voxels)"
         progress.start(label)
         previous = records[-1].directory if records else None
+        faces = None if kernel_npz is None else (step.path(coupling.ROCK_OUTPUT), kernel_npz)
         record = ws.stage(
-            f"flow-{tag}", inputs=inputs, upstream=[step],
-            run=lambda d, st=step, prev=previous: permeability.run_flow(d, case, st.path("dem.npz"), None, prev),
+            f"flow-{tag}", inputs=inputs, upstream=[step, *upstream_kernel],
+            run=lambda d, st=step, prev=previous, f=faces: permeability.run_flow(d, case, st.path("dem.npz"), f,
+                                                                                 prev),
             outputs=[permeability.OUTPUT, "mask.npy"],
         )
         info = record.info

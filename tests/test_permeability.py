@@ -53,6 +53,9 @@ def _cut_sphere_volume(r, half_height):
     ({"directions": ["z"]}, "flow.directions"),
     ({"tolerance": 1}, "flow.tolerance"),
     ({"colour": 1}, "flow.colour"),
+    ({"threads": 0}, "flow.threads"),
+    ({"target": "tpu"}, "flow.target"),
+    ({"fit_voxel": "yes"}, "flow.fit_voxel"),
 ])
 def test_invalid_flow_fields_are_refused(flow, field):
     with pytest.raises(CaseError) as err:
@@ -63,3 +66,18 @@ def test_invalid_flow_fields_are_refused(flow, field):
 def test_unit_conversions_of_conductivity():
     one = units.parse("1 um2*cm", "conductivity", "c")
     assert units.convert(one, "mD*ft", "conductivity") == pytest.approx(1e-14 / (9.869233e-16 * 0.3048))
+
+
+@pytest.mark.solver
+@pytest.mark.parametrize("aperture_voxels", [20.625, 20.4])
+def test_a_slit_between_whole_voxels_has_the_cubic_law_conductivity(tmp_path, aperture_voxels):
+    # plates 20.4 nominal voxels apart: on the nominal grid a wall would move by 0.4 voxel (k w ~ h^3: 6 %)
+    voxel, h = 0.02e-3, aperture_voxels * 0.02e-3
+    np.savez(tmp_path / "dem.npz", position=np.zeros((0, 3)), radius=np.zeros(0), bottom_z=0.0, top_z=h)
+    case = small_case(plates={"length_x": "1 mm", "length_y": "1 mm"},
+                      flow={"voxel": f"{voxel * 1e3} mm", "directions": ["x"]})
+    out = permeability.run_flow(tmp_path, case, tmp_path / "dem.npz")
+    assert out["wall_misfit_voxels"] < 0.05
+    assert out["porosity"] == pytest.approx(1.0, abs=0.05 / aperture_voxels)
+    # k w = h^3 / 12 (with the TRT magic parameter's known +1/(2 N^2) on N layers)
+    assert out["conductivity"] == pytest.approx(h**3 / 12, rel=0.01)

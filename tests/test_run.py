@@ -49,6 +49,10 @@ def test_run_writes_the_result_files(first_run):
     cols = header.split(",")
     conductivity = [float(r.split(",")[cols.index("conductivity_mD_ft")]) for r in rows]
     assert all(c > 0 for c in conductivity)  # the flow stage ran at every closure pressure
+    assert np.all(np.diff(conductivity) < 0)  # a more compressed, more embedded pack conducts less
+    # the pore space lies between the deformed faces of the coupled plates: craters below the bottom face's median
+    faces = [np.load(f) for f in sorted(out.glob("stages/flow-p*/faces.npz"))]
+    assert len(faces) == 4 and all(f["bottom"].min() < np.median(f["bottom"]) for f in faces)
     assert psi[-1] == pytest.approx(6004.6, rel=1e-4)
     with h5py.File(out / "results.h5") as h5:
         assert "3.8.0" in h5.attrs["version_liggghts"]

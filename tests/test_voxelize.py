@@ -9,6 +9,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
+from proppant_wf.stages import voxelize
 from proppant_wf.stages.voxelize import grid_shape, porosity, porosity_profile, solid_mask, surface_heights
 
 
@@ -117,3 +118,23 @@ def test_paper_scale_pack_is_fast_and_small() -> None:
     assert 0.2 < porosity(mask) < 0.9
     assert elapsed < 20.0  # ~1 s unloaded; generous for a shared machine
     assert peak < 300e6
+
+
+@pytest.mark.parametrize("aperture", [0.7455e-3, 0.7292e-3, 0.7111e-3, 0.6983e-3, 0.41e-3])
+def test_fitted_grid_puts_both_faces_on_voxel_boundaries(aperture):
+    box, nominal = 4e-3, 0.04e-3
+    grid = voxelize.fitted_grid(box, nominal, 0.0, aperture, z_min=-0.03e-3, z_max=aperture + 0.01e-3)
+    n = box / grid.voxel
+    assert n == pytest.approx(round(n), abs=1e-9)  # x stays periodic in whole voxels
+    assert abs(grid.voxel / nominal - 1) <= 0.05
+    layers = aperture / grid.voxel
+    assert abs(layers - round(layers)) == pytest.approx(grid.wall_misfit) and grid.wall_misfit < 0.1
+    # the bottom plane is a voxel boundary and the grid covers the faces' lowest and highest points
+    assert (0.0 - grid.z_bottom) / grid.voxel == pytest.approx(round((0.0 - grid.z_bottom) / grid.voxel), abs=1e-9)
+    assert grid.z_bottom <= -0.03e-3 and grid.z_top >= aperture + 0.01e-3 - grid.wall_misfit * grid.voxel
+
+
+def test_a_grid_that_already_fits_is_kept():
+    grid = voxelize.fitted_grid(1.2e-3, 0.02e-3, 0.0, 0.46e-3)
+    assert grid.voxel == pytest.approx(0.02e-3) and grid.wall_misfit == pytest.approx(0.0, abs=1e-9)
+    assert (grid.z_bottom, grid.z_top) == pytest.approx((0.0, 0.46e-3))

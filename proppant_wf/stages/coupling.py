@@ -466,6 +466,12 @@ def kernel_inputs(case: Case) -> dict[str, Any]:
     return {k: case.section(k) for k in ("rock", "plates")} | hashed_inputs(case)
 
 
+def kernel_record(inner: Workspace, case: Case) -> StageRecord:
+    """The plate's unit response (stage ``rock-kernel`` of the coupling's cache; computed once per case)."""
+    return inner.stage("rock-kernel", inputs=kernel_inputs(case), upstream=[], run=lambda d: kernel_stage(d, case),
+                       outputs=[KERNEL_OUTPUT])
+
+
 def pressure_stage(directory: Path, inner: Workspace, case: Case, pack: Pack, tag: str, pressure: float,
                    previous: StageRecord | None, upstream: StageRecord,
                    log: Callable[[str], None] = lambda _m: None) -> dict[str, Any]:
@@ -497,12 +503,11 @@ def _copy_failed_logs(inner: Workspace, directory: Path, since: float) -> None:
 def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, tag: str, pressure: float,
                    previous: StageRecord | None, upstream: StageRecord, log: Callable[[str], None]) -> dict[str, Any]:
     st = settings(case)
-    kernel_record = inner.stage("rock-kernel", inputs=kernel_inputs(case), upstream=[],
-                                run=lambda d: kernel_stage(d, case), outputs=[KERNEL_OUTPUT])
-    if not kernel_record.cached:
-        log(f"rock kernel (unit-load FE solves): {kernel_record.seconds:.1f} s, self-compliance "
-            f"{kernel_record.info['self_compliance']:.3e} m/N")
-    kernel = Kernel.load(kernel_record.path(KERNEL_OUTPUT))
+    kernel_stage_record = kernel_record(inner, case)
+    if not kernel_stage_record.cached:
+        log(f"rock kernel (unit-load FE solves): {kernel_stage_record.seconds:.1f} s, self-compliance "
+            f"{kernel_stage_record.info['self_compliance']:.3e} m/N")
+    kernel = Kernel.load(kernel_stage_record.path(KERNEL_OUTPUT))
     base_inputs = {k: case.section(k) for k in ("proppant", "rock", "plates", "dem")} | hashed_inputs(case) | {
         "closure_pressure": pressure}
     if previous is None:
@@ -510,7 +515,7 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
     else:  # the previous pressure's plates as they are (scaling them by p / p_prev fails when the contacts change)
         plates = next_plates(previous.path(ROCK_OUTPUT))
         grains_now, dem_prev = plate_grains(previous.path(ROCK_OUTPUT)), previous.directory
-    chain: list[StageRecord] = [upstream, kernel_record]
+    chain: list[StageRecord] = [upstream, kernel_stage_record]
     rows: list[dict[str, Any]] = []
     omega, residual_prev = 1.0, None
     converged, reason = False, "max_iterations"
@@ -522,7 +527,7 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
             run=lambda d, prev=dem_prev, pl=plates, k=k: dem.run_step(d, case, pack, pressure, f"{tag}_i{k}", prev, pl),
             outputs=list(dem.OUTPUTS))
         rock_record = inner.stage(
-            f"rock-{tag}-i{k}", inputs=base_inputs | {"iteration": k}, upstream=[dem_record, kernel_record],
+            f"rock-{tag}-i{k}", inputs=base_inputs | {"iteration": k}, upstream=[dem_record, kernel_stage_record],
             run=lambda d, dd=dem_record.directory: rock_iteration(d, case, kernel, dd), outputs=[ROCK_OUTPUT])
         info_d, info_r = dem_record.info, rock_record.info
         change = abs(info_r["aperture"] - rows[-1]["aperture"]) if rows else float("nan")
@@ -567,7 +572,7 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
              "coupling_iterations": len(rows), "coupling_converged": converged, "coupling_stop": reason,
              "coupling_residual": final["residual"], "rock_seconds": float(sum(r["rock_seconds"] for r in rows)),
              "dem_seconds": float(sum(r["dem_seconds"] for r in rows)),
-             "kernel_self_compliance": kernel_record.info["self_compliance"]}
+             "kernel_self_compliance": kernel_stage_record.info["self_compliance"]}
     return info
 
 

@@ -3,8 +3,10 @@ and/or OpenFOAM → fracture conductivity k·w.
 
 File contract (the stage directory):
 
-inputs   the DEM step's ``dem.npz`` (grains and plate positions) and, with deformed plates, the two contact
-         faces as height grids (``faces.npz``: ``x``, ``y``, ``bottom``, ``top``, m)
+inputs   the DEM step's ``dem.npz`` (grains and plate positions) and, for a coupled step, its ``coupling.npz``
+         and the coupling's ``kernel.npz``, from which the deformed contact faces are built
+         (stages/contact_faces.py) and written as height grids (``faces.npz``: ``x``, ``y``, ``bottom``,
+         ``top``, m, on the voxel columns)
 outputs  ``mask.npy`` (solid = True, (nx, ny, nz), x–y periodic, z from the lowest point of the bottom face to
          the highest of the top face), one folder per backend (``lbm/``, ``openfoam/``) with the backend's own
          ``flow_input.json``, ``flow_output.json`` and logs, and ``flow.json``: per backend kx, ky (m²), the
@@ -13,7 +15,9 @@ outputs  ``mask.npy`` (solid = True, (nx, ny, nz), x–y periodic, z from the lo
 
 The flow case section (``flow:`` in the case file) is validated here, like the mechanisms section is by
 its plugins: ``backend`` (lbm | openfoam | both), ``voxel`` (paper: 0.02 mm), ``directions``, ``dtype``,
-``tolerance``, ``max_steps``, ``warm_start``, ``enabled``.
+``tolerance``, ``max_steps``, ``warm_start``, ``enabled``, ``viscosity``, ``fit_voxel``, ``threads`` (LB OpenMP
+threads, OpenFOAM MPI processes; not part of the stage's hash: k does not depend on it), ``target`` (LB: auto,
+cpu, gpu).
 """
 
 from __future__ import annotations
@@ -28,10 +32,13 @@ import numpy as np
 
 from .. import units
 from ..case import Case, CaseError
-from ..workspace import atomic_write_text
-from . import voxelize
+from ..workspace import atomic_save_npz, atomic_write_text
+from . import contact_faces, voxelize
 
 OUTPUT = "flow.json"
+FACES_OUTPUT = "faces.npz"
+#: A coupled step's deformed faces: its ``coupling.npz`` and the coupling's ``kernel.npz``.
+FaceSource = tuple[Path, Path]
 BACKENDS = ("lbm", "openfoam")
 
 
@@ -48,6 +55,9 @@ class FlowControls:
     max_steps: int = 200_000
     warm_start: bool = True
     viscosity: float = 1e-3  # Pa s (water); k does not depend on it in the Darcy regime
+    fit_voxel: bool = True  # adjust the voxel (<= 5 %) so that both faces lie on voxel boundaries
+    threads: int | None = None  # None: every core this process may use
+    target: str = "auto"  # LB: cpu, gpu or auto (the GPU when cupy sees one)
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -55,15 +65,11 @@ def controls(case: Case) -> FlowControls:
     """Validate ``case.flow`` (one-line :class:`CaseError` naming ``flow.<field>``)."""
     raw = dict(case.flow or {})
     allowed = {"enabled", "backend", "voxel", "directions", "dtype", "tolerance", "max_steps", "warm_start",
-               "viscosity"}
+               "viscosity", "fit_voxel", "threads", "target"}
     unknown = sorted(set(raw) - allowed)
     if unknown:
         raise CaseError(f"flow.{unknown[0]}: unknown field; allowed: {', '.join(sorted(allowed))}")
     kw: dict[str, Any] = {}
-    if "enabled" in raw:
-        if not isinstance(raw["enabled"], bool):
-            raise CaseError(f"flow.enabled: {raw['enabled']!r} must be true or false")
-        kw["enabled"] = raw["enabled"]
     if "backend" in raw:
         backend = raw["backend"]
         if backend not in (*BACKENDS, "both"):
@@ -96,10 +102,20 @@ def controls(case: Case) -> FlowControls:
         if isinstance(steps, bool) or not isinstance(steps, int) or not 100 <= steps <= 10_000_000:
             raise CaseError(f"flow.max_steps: {steps!r} is out of range; allowed integers 100 to 10000000")
         kw["max_steps"] = steps
-    if "warm_start" in raw:
-        if not isinstance(raw["warm_start"], bool):
-            raise CaseError(f"flow.warm_start: {raw['warm_start']!r} must be true or false")
-        kw["warm_start"] = raw["warm_start"]
+    for name in ("enabled", "warm_start", "fit_voxel"):
+        if name in raw:
+            if not isinstance(raw[name], bool):
+                raise CaseError(f"flow.{name}: {raw[name]!r} must be true or false")
+            kw[name] = raw[name]
+    if "threads" in raw:
+        n = raw["threads"]
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 1024:
+            raise CaseError(f"flow.threads: {n!r} is out of range; allowed integers 1 to 1024")
+        kw["threads"] = n
+    if "target" in raw:
+        if raw["target"] not in ("auto", "cpu", "gpu"):
+            raise CaseError(f"flow.target: {raw['target']!r} is not allowed; allowed: auto, cpu, gpu")
+        kw["target"] = raw["target"]
     if "viscosity" in raw:
         try:
             mu = units.parse(raw["viscosity"], "viscosity", "flow.viscosity")
@@ -111,43 +127,91 @@ def controls(case: Case) -> FlowControls:
     return FlowControls(**kw)
 
 
-def pore_space(directory: Path, case: Case, dem_npz: Path, faces: Path | None,
-               voxel: float) -> tuple[np.ndarray, float]:
-    """Voxelize the pack between its two contact faces; write ``mask.npy``; return (mask, aperture)."""
+@dataclass(frozen=True)
+class PoreSpace:
+    """The voxelized fracture: the solid mask, the voxel it was made with and the faces' mean gap."""
+
+    mask: np.ndarray
+    voxel: float
+    aperture: float
+    wall_misfit: float
+
+
+def pore_space(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | None, voxel: float,
+               fit_faces: bool = True) -> PoreSpace:
+    """Voxelize the pack between its two contact faces; write ``mask.npy``.
+
+    ``faces`` gives the deformed contact faces (a coupled step: ``(coupling.npz, kernel.npz)``); without it the
+    faces are the DEM's flat plates. With ``fit_faces`` the voxel is adjusted (by at most 5 %) so that the
+    faces' reference planes (their medians: the face between the craters) lie on voxel boundaries
+    (:func:`voxelize.fitted_grid`).
+    """
     with np.load(dem_npz) as d:
         centers, radii = d["position"], d["radius"]
         bottom_z, top_z = float(d["bottom_z"]), float(d["top_z"])
-    bottom: voxelize.Surface | None = None
-    top: voxelize.Surface | None = None
-    z_lo, z_hi = bottom_z, top_z
-    aperture = top_z - bottom_z
-    if faces is not None:
-        with np.load(faces) as f:
-            x, y, b, t = f["x"], f["y"], f["bottom"], f["top"]
-        bottom, top = (x, y, b), (x, y, t)
-        z_lo, z_hi = float(b.min()), float(t.max())
-        aperture = float(np.mean(t) - np.mean(b))  # mean gap between the deformed contact faces
-    mask = voxelize.solid_mask(centers, radii, case.plates.length_x, case.plates.length_y, voxel, z_lo, z_hi,
-                               bottom_surface=bottom, top_surface=top)
+    lx, ly = case.plates.length_x, case.plates.length_y
+
+    def columns(v: float) -> tuple[np.ndarray, np.ndarray]:
+        return (np.arange(round(lx / v)) + 0.5) * v, (np.arange(round(ly / v)) + 0.5) * v
+
+    def face_heights(v: float) -> tuple[np.ndarray, np.ndarray]:
+        if faces is None:
+            shape = (round(lx / v), round(ly / v))
+            return np.full(shape, bottom_z), np.full(shape, top_z)
+        f = contact_faces.deformed_faces(faces[0], dem_npz, faces[1], case, *columns(v))
+        return f.bottom, f.top
+
+    bottom, top = face_heights(voxel)
+    if fit_faces:
+        grid = voxelize.fitted_grid(lx, voxel, float(np.median(bottom)), float(np.median(top)),
+                                    float(bottom.min()), float(top.max()))
+        if grid.voxel != voxel:
+            bottom, top = face_heights(grid.voxel)
+        voxel, z_lo, z_hi, misfit = grid.voxel, grid.z_bottom, grid.z_top, grid.wall_misfit
+    else:
+        z_lo, z_hi, misfit = float(bottom.min()), float(top.max()), float("nan")
+    x, y = columns(voxel)
+    mask = voxelize.solid_mask(centers, radii, lx, ly, voxel, z_lo, z_hi, bottom_surface=(x, y, bottom),
+                               top_surface=(x, y, top))
     np.save(directory / "mask.npy", mask)
-    return mask, aperture
+    if faces is not None:
+        atomic_save_npz(directory / FACES_OUTPUT, x=x, y=y, bottom=bottom, top=top)
+    return PoreSpace(mask, voxel, float(np.mean(top) - np.mean(bottom)), misfit)
 
 
-def run_flow(directory: Path, case: Case, dem_npz: Path, faces: Path | None = None,
+def pack_porosity(mask: np.ndarray, voxel: float, aperture: float, case: Case) -> float:
+    """Fluid volume over the fracture volume between the faces (mean aperture times the plate area): the
+    pack's porosity, which the grid's own (:func:`voxelize.porosity`) understates by the plate voxels that
+    the craters and the fitted grid add below and above the faces."""
+    fluid = float(np.count_nonzero(~np.asarray(mask, dtype=bool))) * voxel**3
+    return fluid / (aperture * case.plates.length_x * case.plates.length_y)
+
+
+def run_flow(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | None = None,
              previous: Path | None = None) -> dict[str, Any]:
-    """The stage: pore space, each backend as a subprocess, conductivity; writes ``flow.json``."""
+    """The stage: pore space, each backend as a subprocess, conductivity; writes ``flow.json``.
+
+    ``faces``: ``(coupling.npz, kernel.npz)`` of a coupled step (deformed faces), or ``None`` (flat plates).
+    """
     flow = controls(case)
-    mask, aperture = pore_space(directory, case, dem_npz, faces, flow.voxel)
-    height = mask.shape[2] * flow.voxel  # the flow domain's height (k is over the whole domain, Eq. 7)
-    out: dict[str, Any] = {"voxel": flow.voxel, "grid": list(mask.shape), "aperture": aperture,
-                           "flow_height": height, "porosity": voxelize.porosity(mask), "backends": {}}
+    pores = pore_space(directory, case, dem_npz, faces, flow.voxel, flow.fit_voxel)
+    mask, voxel = pores.mask, pores.voxel
+    height = mask.shape[2] * voxel  # the flow domain's height (k is over the whole domain, Eq. 7)
+    out: dict[str, Any] = {"voxel": voxel, "voxel_nominal": flow.voxel, "wall_misfit_voxels": pores.wall_misfit,
+                           "grid": list(mask.shape), "aperture": pores.aperture, "deformed_faces": faces is not None,
+                           "flow_height": height, "grid_porosity": voxelize.porosity(mask),
+                           "porosity": pack_porosity(mask, voxel, pores.aperture, case), "backends": {}}
     for backend in flow.backends:
         sub = directory / backend
         sub.mkdir(exist_ok=True)
         shutil.copyfile(directory / "mask.npy", sub / "mask.npy")
-        spec: dict[str, Any] = {"voxel": flow.voxel, "directions": list(flow.directions), "dtype": flow.dtype,
+        spec: dict[str, Any] = {"voxel": voxel, "directions": list(flow.directions), "dtype": flow.dtype,
                                 "tolerance": flow.tolerance, "max_steps": flow.max_steps,
                                 "viscosity": flow.viscosity}
+        if flow.threads is not None:
+            spec["threads"] = flow.threads  # LB: OpenMP threads; OpenFOAM: MPI processes
+        if backend == "lbm":
+            spec["target"] = flow.target
         warm = previous / backend if previous is not None else None
         if backend == "lbm" and flow.warm_start and warm is not None and list(warm.glob("velocity_*.npz")):
             spec["warm_start"] = str(warm)

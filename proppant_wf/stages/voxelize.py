@@ -12,10 +12,12 @@ The mask is ``bool`` with shape ``(nx, ny, nz)``, ``True`` = solid, which is the
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Surface", "grid_shape", "solid_mask", "porosity", "porosity_profile", "surface_heights"]
+__all__ = ["Surface", "FittedGrid", "fitted_grid", "grid_shape", "solid_mask", "porosity", "porosity_profile",
+           "surface_heights"]
 
 #: A plate face: a constant height (m), a callable ``h(x, y)`` evaluated on arrays (m), or a height field
 #: ``(x_coords, y_coords, heights)`` on a regular grid with ``heights.shape == (len(x), len(y))`` (m).
@@ -36,6 +38,55 @@ def grid_shape(box_x: float, box_y: float, voxel: float, z_bottom: float,
         raise ValueError(f"box {box_x} x {box_y} x ({z_bottom}..{z_top}) m gives an empty grid {shape} "
                          f"at voxel {voxel} m")
     return shape
+
+
+@dataclass(frozen=True)
+class FittedGrid:
+    """A voxel grid fitted to a fracture: ``voxel`` (m) and the z range ``z_bottom`` .. ``z_top`` (m)."""
+
+    voxel: float
+    z_bottom: float
+    z_top: float
+    wall_misfit: float
+    """How far (in voxels) the two reference planes' distance is from a whole number of voxels."""
+
+
+def fitted_grid(box_x: float, voxel: float, bottom_plane: float, top_plane: float, z_min: float | None = None,
+                z_max: float | None = None, spread: float = 0.05) -> FittedGrid:
+    """The voxel size within ``spread`` of ``voxel`` that divides ``box_x`` into whole voxels and puts both
+    plate faces' reference planes on voxel boundaries, and the z range that covers ``z_min`` .. ``z_max``.
+
+    Halfway bounce-back puts a wall on the boundary between a solid and a fluid voxel. A plane face between
+    two voxel centres therefore moves to the nearer boundary: up to half a voxel per face, which at 18 voxels
+    across a monolayer is ~3 % of the width and ~8 % of the conductivity - more than the change between two
+    closure pressures. Choosing the voxel so that the aperture spans a whole number of voxels, with the grid
+    starting on the bottom plane, puts both walls where the faces are (to ``wall_misfit`` voxels).
+
+    Args:
+        box_x: periodic length along x, m (the voxel divides it exactly).
+        voxel: the nominal voxel size, m.
+        bottom_plane, top_plane: the faces' reference heights (the face between the grains), m.
+        z_min, z_max: lowest and highest point of the faces (default: the planes), m.
+        spread: the largest relative change of the voxel size allowed.
+    """
+    if not top_plane > bottom_plane:
+        raise ValueError(f"top plane {top_plane} must lie above the bottom plane {bottom_plane}")
+    z_min = bottom_plane if z_min is None else min(z_min, bottom_plane)
+    z_max = top_plane if z_max is None else max(z_max, top_plane)
+    n0 = box_x / voxel
+    counts = np.arange(max(1, int(np.floor(n0 * (1 - spread)))), int(np.ceil(n0 * (1 + spread))) + 1)
+    layers = (top_plane - bottom_plane) * counts / box_x
+    misfit = np.abs(layers - np.round(layers))
+    # the nearest voxel size among those (almost) as good as the best
+    good = counts[misfit <= misfit.min() + 0.02]
+    n = int(good[np.argmin(np.abs(good - n0))])
+    v = box_x / n
+    fit = float(misfit[counts == n][0])
+    below = int(np.ceil((bottom_plane - z_min) / v - 1e-9))
+    above = int(np.ceil((z_max - top_plane) / v - 1e-9))
+    z_bottom = bottom_plane - below * v
+    z_top = z_bottom + (below + round((top_plane - bottom_plane) / v) + above) * v
+    return FittedGrid(v, z_bottom, z_top, fit)
 
 
 def _axis_indices(center: float, radius: float, voxel: float, n: int, periodic: bool,
