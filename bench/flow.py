@@ -2,8 +2,10 @@
 
     .venv/bin/python bench/flow.py [--size 500] [--steps 200] [--converge-size 150]
 
-1. Memory-bandwidth bound: a STREAM-like triad (a = b + s c, float64, 2.9 GB working set) on every core at once;
-   D3Q19 moves 19 x 2 values of 8 B per node update (304 B), so the bound is bandwidth / 304 B (float64).
+1. Memory-bandwidth bound: a single-pass STREAM triad (a = b + s c, float64, 2.9 GB working set, a pystencils
+   kernel with OpenMP on every core and the LB kernels' SIMD target; STREAM counting, 24 B per iteration, no
+   write-allocate); D3Q19 moves 19 x 2 values of 8 B per node update (304 B, counted the same way), so the
+   bound is bandwidth / 304 B (float64).
 2. Lattice-Boltzmann full-step throughput (MLUPS, boundary handling included) on a paper-scale monolayer pack
    (size x size x ~35 voxels at 0.02 mm), against that bound.
 3. Time to a converged k on a smaller pack: LB against OpenFOAM (same mask), and the warm start at the next
@@ -13,8 +15,6 @@
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
-import os
 import time
 
 import numpy as np
@@ -26,32 +26,42 @@ from proppant_wf.stages import flow_lbm, flow_openfoam, voxelize
 BYTES_PER_UPDATE = {"float64": 19 * 2 * 8, "float32": 19 * 2 * 4}
 
 
-def _triad(n: int, repeats: int, queue) -> None:
+def bandwidth(total_bytes: float = 2.9e9, threads: int | None = None, repeats: int = 8) -> float:
+    """Sustained memory bandwidth (B/s): a single-pass STREAM triad ``a[i] = b[i] + s * c[i]`` on all cores.
+
+    The triad is a pystencils kernel (float64, OpenMP on ``threads`` cores, the same explicit SIMD target and
+    compiler as the LB kernels) over three arrays of ``total_bytes`` together, far beyond the caches. Counting
+    follows STREAM: 24 B per iteration (read b and c, write a); the write-allocate read of ``a`` that the
+    hardware also does is NOT counted. The D3Q19 bound uses the same convention: 19 values read and 19
+    written per node update, 304 B in float64 (152 B in float32), no write-allocate counted. Best of
+    ``repeats`` (STREAM convention; the first pass also faults the pages in).
+    """
+    import pystencils as ps
+
+    threads = threads or flow_lbm._default_threads()
+    vector = flow_lbm.cpu_vector_target()
+    config = ps.CreateKernelConfig(target=getattr(ps.Target, vector) if vector else ps.Target.GenericCPU)
+    if threads > 1:
+        config.cpu.openmp.enable = True
+        config.cpu.openmp.num_threads = threads
+    if vector:
+        config.cpu.vectorize.enable = True
+        config.cpu.vectorize.assume_inner_stride_one = True
+    fa, fb, fc = ps.fields("a, b, c: float64[1D]", layout="c")
+    s = ps.TypedSymbol("s", "float64")
+    triad = ps.create_kernel([ps.Assignment(fa.center, fb.center + s * fc.center)], config).compile()
+    n = int(total_bytes / 24)
+    a = np.zeros(n)
     b = np.random.default_rng(0).random(n)
     c = np.random.default_rng(1).random(n)
-    a = np.empty(n)
     best = np.inf
     for _ in range(repeats):
         t = time.perf_counter()
-        np.multiply(c, 3.0, out=a)
-        np.add(a, b, out=a)
+        triad(a=a, b=b, c=c, s=3.0)
         best = min(best, time.perf_counter() - t)
-    # STREAM counting of the triad: read b and c, write a (numpy's two passes are timed, counted as one triad)
-    queue.put(3 * 8 * n / best)
-
-
-def bandwidth(total_bytes: float = 2.9e9, workers: int | None = None) -> float:
-    """Sustained bandwidth (B/s) of triads running on every core at the same time."""
-    workers = workers or os.cpu_count() or 1
-    n = int(total_bytes / (3 * 8) / workers)
-    queue = mp.Queue()
-    procs = [mp.Process(target=_triad, args=(n, 5, queue)) for _ in range(workers)]
-    for p in procs:
-        p.start()
-    rates = [queue.get() for _ in procs]
-    for p in procs:
-        p.join()
-    return float(sum(rates))
+    if not np.allclose(a[:1000], b[:1000] + 3.0 * c[:1000]):
+        raise RuntimeError("triad kernel gave a wrong result")
+    return 24.0 * n / best
 
 
 def monolayer_mask(size: int, voxel: float, squeeze: float = 1.0) -> np.ndarray:
@@ -76,7 +86,7 @@ def main() -> None:
 
     bw = bandwidth()
     bound = bw / BYTES_PER_UPDATE[args.dtype] / 1e6
-    print(f"bandwidth (triad, {os.cpu_count()} cores): {bw / 1e9:.1f} GB/s -> D3Q19 {args.dtype} bound "
+    print(f"bandwidth (triad, {flow_lbm._default_threads()} threads): {bw / 1e9:.1f} GB/s -> D3Q19 {args.dtype} bound "
           f"{bound:.0f} MLUPS")
 
     mask = monolayer_mask(args.size, voxel)
