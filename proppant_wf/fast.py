@@ -5,13 +5,16 @@ Steps (arrays over the points, vectorized):
 
 1. Grains: number per face area from the concentration (as :mod:`proppant_wf.pack` does), the Sauter
    diameter d_s of the size distribution (load-bearing and flow diameter).
-2. Contacts: monolayer - every grain touches both faces (n_wall = n_A); multilayer - the wall layer packs
-   denser, coverage c + (0.82 - c)(1 - 1/L), and each grain rests on three below (close-packed layers).
+2. Contacts: monolayer - every grain touches both faces (n_wall = n_A). Multilayer - load-bearing
+   columns (force chains) from face to face: a pack that seats on its loose slab (two-grain columns span
+   it, slab height <= 2 d_max) is carried by its tallest columns, whose number grows with the closure u
+   (n_c = 2 pi d_s n_w^2 u, Greenwood-Williamson); a thicker pack rearranges to seat, jams at
+   JAMMED_POROSITY, and carries the load on n_w chains of L grains (n_w = WALL_CONTACT_FRACTION of a layer).
 3. Loads: F = p / (n_wall (1 - crushed)), solved self-consistently with the mechanisms' ``fast_load``.
 4. Hertz: sphere (E_p, nu_p) on a half-space (E_r, nu_r): approach delta = (9 F^2 / (16 E*^2 R))^(1/3),
    1/E* = (1-nu_r^2)/E_r + (1-nu_p^2)/E_p; the rock's share (1-nu_r^2)/E_r * E* is the embedment.
-   Grain-grain contacts (E*_pp = E_p / (2(1-nu_p^2)), R/2) compress a multilayer between its layers.
-5. Width: w = w0 + extra aperture - 2 (embedment + grain flattening) - (L-1) * interlayer approach.
+   Grain-grain contacts (E*_pp = E_p / (2(1-nu_p^2)), R/2) compress a multilayer's columns in series.
+5. Width: w = w0 + extra aperture - 2 (embedment + grain flattening) (monolayer) or - u (multilayer).
    Plate compliance 2 p h / E_r (the plates' own compression) is reported apart: it moves a
    displacement transducer but does not narrow the aperture.
 6. Kozeny–Carman on the compressed, embedded pack: porosity from the solid left in the aperture (grain
@@ -31,11 +34,14 @@ from typing import Any
 import numpy as np
 
 from . import mechanisms as mech_mod
+from .pack import LOOSE_FRACTION
 
 KOZENY_CARMAN = 180.0  # Carman's constant: Kozeny constant 5 x 36 for spheres (Carman 1937)
 JAMMED_COVERAGE = 0.82  # projected-area fraction at which random discs jam (wall layer of a multilayer)
-LAYER_SPACING = math.sqrt(2.0 / 3.0)  # layer spacing of close-packed spheres over their diameter
-SEATED_POROSITY = 0.544  # porosity of a seated 2-layer pack measured in the DEM stage (docs/fast_model.md)
+# multilayer packs (docs/fast_model.md, "Multilayers"): the DEM stage builds them as a loose slab of solid
+# fraction pack.LOOSE_FRACTION; measured in the DEM stage (20/40 ceramic, 4 x 4 and 10 x 10 mm):
+WALL_CONTACT_FRACTION = 0.45  # of a wall layer's grains touching the face (slab faces 0.35-0.47, seated 3 layers 0.5)
+JAMMED_POROSITY = 0.465  # porosity of a 3-layer pack after the seating rearranged it (0.4655, 0.4636; two packs)
 REFERENCE_COVERAGE = 0.75  # coverage of a "full monolayer" used to turn a mass per area into layers
 LOAD_ITERATIONS = 12  # fixed-point iterations load <-> crushing
 
@@ -124,6 +130,50 @@ def _monolayer_closure(d: np.ndarray, n_a: float, p: np.ndarray,
     return w, loaded, radius
 
 
+def _columns(case, layers: float, n_a: float, volume: float, ds: float) -> dict[str, Any]:
+    """The load-bearing columns of a multilayer pack (docs/fast_model.md, "Multilayers").
+
+    The DEM stage builds a multilayer as a slab of solid fraction ``pack.LOOSE_FRACTION`` whose top and
+    bottom grains touch its faces. Where two grains can span the slab (height <= 2 d_max) the plate seats
+    on the tallest such column and closes onto more: a top and a bottom grain with lateral offset rho
+    (sum of radii ~ d_s) meet after a closure rho^2 / (2 d_s), so with n_w wall grains per area on each face
+    the columns per area grow as n_c(u) = 2 pi d_s n_w^2 u (Greenwood-Williamson, uniform gap density).
+    A thicker slab has no spanning column: the seating rearranges it until it jams (``JAMMED_POROSITY``)
+    and n_w chains of L grains per area carry the load from the start.
+    """
+    n_w = WALL_CONTACT_FRACTION * n_a / layers
+    d_max = case.size_distribution.d_max
+    slab = max(n_a * volume / LOOSE_FRACTION, 1.05 * d_max)  # as pack.build makes it
+    direct = slab <= 2.0 * d_max
+    chain = 2.0 if direct else layers  # grains in series in a column
+    # Hertz approach coefficients (9 / (16 R))^(1/3) of one wall contact (R = d_s/2) and of the chain's
+    # grain-grain contacts (R_eff = d_s/4); the approach is coefficient * E*^(-2/3) * F^(2/3)
+    a_wall = (9.0 / (16.0 * ds / 2.0)) ** (1.0 / 3.0)
+    a_pair = (chain - 1.0) * (9.0 / (16.0 * ds / 4.0)) ** (1.0 / 3.0)
+    return {"w0": slab if direct else n_a * volume / (1.0 - JAMMED_POROSITY), "direct": direct, "n_w": n_w,
+            "growth": 2.0 * math.pi * ds * n_w**2, "a_wall": a_wall, "a_pair": a_pair}
+
+
+def _column_closure(columns: dict[str, Any], p: np.ndarray, e_star: np.ndarray, grain_E: float,
+                    grain_nu: float, share: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closure u of a multilayer and its loaded columns (wall contacts) per face area, at each pressure.
+
+    A column compressed by x carries F = (x / a)^(3/2), a = 2 a_wall E*^(-2/3) + a_pair E*_pp^(-2/3).
+    Seated on its tallest column (GW): p = n_c'(u) int_0^u F(u - g) dg = 2/5 growth a^(-3/2) u^(5/2);
+    jammed: p = n_w F(u). ``share``: the fraction of the columns left (roughness, crushing).
+    """
+    e_pp = grain_E / (2.0 * (1.0 - grain_nu**2))
+    a = 2.0 * columns["a_wall"] * e_star ** (-2.0 / 3.0) + columns["a_pair"] * e_pp ** (-2.0 / 3.0)
+    if columns["direct"]:
+        growth = columns["growth"] * share
+        u = (2.5 * p * a**1.5 / growth) ** 0.4
+        loaded = np.maximum(growth * u, 1e-30)
+    else:
+        loaded = columns["n_w"] * share
+        u = a * (p / loaded) ** (2.0 / 3.0)
+    return u, loaded
+
+
 def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict[str, float] | None = None,
             scales: dict[str, float] | None = None) -> Prediction:
     """Width, embedment and conductivity of ``case`` at ``pressures`` (Pa; default: the case's).
@@ -149,12 +199,12 @@ def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict
     disc, volume, ds = grain_stats(case.size_distribution)
     layers, n_a = _layers(case, disc, volume)
     c = case.concentration.coverage
+    columns = None
     if layers > 1.0:
         wall_cov = c + (JAMMED_COVERAGE - c) * (1.0 - 1.0 / layers)
-        n_wall = wall_cov / disc
-        # a thin random pack between two faces is loose: the DEM stage seats a 2-layer 20/40 ceramic pack at
-        # porosity 0.544 (10 x 10 mm, 0.1 MPa); close-packed layers (LAYER_SPACING) would give 0.26
-        w0 = n_a * volume / (1.0 - SEATED_POROSITY)
+        n_wall = wall_cov / disc  # grains sharing the load when crushing is judged
+        columns = _columns(case, layers, n_a, volume, ds)
+        w0 = columns["w0"]
     else:
         n_wall = n_a
         w0 = ds
@@ -191,24 +241,32 @@ def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict
         s.poly_width, _, _ = _monolayer_closure(mono, n_a * (1.0 - s.crushed), p, e_star)
 
     # Hertz: sphere on half-space
-    if mono is None:
+    if columns is not None:
+        # multilayer: the closure u of the columns (Hertz wall, grain-grain and wall contacts in series);
+        # fewer grains on a face (wall_factor, both faces) or crushed grains leave fewer columns
+        share = wall_factor**2 * (1.0 - s.crushed)
+        u, loaded = _column_closure(columns, p, e_star, s.grain_E, s.grain_nu, share)
+        s.force = p / loaded  # mean load on a wall contact (the foot of a column)
+        approach = columns["a_wall"] * e_star ** (-2.0 / 3.0) * s.force ** (2.0 / 3.0)
+    elif mono is None:
         approach = (9.0 * s.force**2 / (16.0 * e_star**2 * s.radius)) ** (1.0 / 3.0)
     else:
         # each carrying grain is squeezed by d_i - w; fewer grains on a face (wall_factor) load each more
         approach = 0.5 * (w0 - s.poly_width) * wall_factor ** (-2.0 / 3.0)
     s.embedment = approach * rock_c * e_star
     s.flattening = approach * grain_c * e_star
+    elastic = np.minimum(s.embedment, 0.95 * s.radius)
     for m, params in active:
         m.fast_embedment(s, params)
     s.embedment = np.minimum(s.embedment, 0.95 * s.radius)
 
-    inter = np.zeros_like(p)
-    if layers > 1.0:
-        n_layer = n_a / layers
-        f_gg = p / (n_layer * 3.0 * LAYER_SPACING)
-        e_pp = s.grain_E / (2.0 * (1.0 - s.grain_nu**2))
-        inter = (layers - 1.0) * LAYER_SPACING * (9.0 * f_gg**2 / (16.0 * e_pp**2 * s.radius / 2.0)) ** (1.0 / 3.0)
-    width = w0 + s.extra_aperture - 2.0 * (s.embedment + s.flattening) - inter
+    if columns is not None:
+        # the mechanisms' extra indentation (creep, plasticity) sinks every column further into both faces
+        width = w0 + s.extra_aperture - u - 2.0 * (s.embedment - elastic)
+        n_caps = loaded
+    else:
+        width = w0 + s.extra_aperture - 2.0 * (s.embedment + s.flattening)
+        n_caps = s.n_wall
     width = np.maximum(width, 0.05 * ds)
 
     r, e = s.radius, s.embedment
@@ -219,7 +277,7 @@ def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict
                          0.95 * mono[None, :] / 2.0)
         caps = 2.0 * n_a * np.mean(np.pi * e_i**2 * (1.5 * mono[None, :] - e_i) / 3.0, axis=1)
     else:
-        caps = 2.0 * s.n_wall * np.pi * e**2 * (3.0 * r - e) / 3.0
+        caps = 2.0 * n_caps * np.pi * e**2 * (3.0 * r - e) / 3.0
     solid = n_a * volume - caps
     s.porosity = np.clip(1.0 - solid / width, 0.05, 0.95)
     for m, params in active:

@@ -1,4 +1,5 @@
-"""The fast model against the DEM stage (real LIGGGHTS) on the paper-scale monolayer (docs/fast_model.md)."""
+"""The fast model against the DEM stage (real LIGGGHTS): the paper-scale monolayer and a small two-layer pack
+(docs/fast_model.md)."""
 
 from __future__ import annotations
 
@@ -34,3 +35,34 @@ def test_fast_model_follows_the_dem_on_a_polydisperse_monolayer(tmp_path):
     closure_fast = prediction.initial_width - prediction.width
     assert np.allclose(closure_fast, closure_dem, rtol=0.25)
     assert np.all(np.diff(closure_fast) > 0) and np.all(np.diff(closure_dem) > 0)
+
+
+def test_fast_model_follows_the_dem_on_a_two_layer_pack(tmp_path):
+    """Two layers of 20/40 ceramic between soft rock faces (E = 1 GPa), 4 x 4 mm (79 grains, ~1 min).
+
+    Seed 4 draws a pack whose solid volume is within 0.4 % of the nominal one (seeds 1-8 spread it by
+    +-8 % at this size, and the seated width with it); the fast model knows only the nominal distribution.
+    Measured (docs/fast_model.md): widths within 2 %, closure 3-15 % apart.
+    """
+    case = case_mod.from_dict({"proppant": {"type": "ceramic", "sieve": "20/40"}, "rock": "sandstone_21d",
+                               "concentration": {"layers": 2}, "dem": {"seed": 4},
+                               "plates": {"length_x": "4 mm", "length_y": "4 mm", "thickness": "5 mm"}})
+    pack = packing.build(case)
+    widths, previous = [], None
+    for i, p in enumerate((case.dem.seating_pressure, *case.closure_pressures)):
+        step = tmp_path / f"s{i}"
+        step.mkdir()
+        info = dem.run_step(step, case, pack, p, f"s{i}", previous)
+        # the loose 2-layer pack keeps rattlers whose kinetic energy can stay above the hold tolerance:
+        # the force must be reached, the width is converged to ~10 nm (docs/fast_model.md)
+        assert info["force_error"] <= case.dem.force_tolerance
+        widths.append(info["width"])
+        previous = step
+    prediction = fast.predict(case, mechanisms=[])
+    assert prediction.initial_width == pytest.approx(widths[0], rel=0.03)
+    assert np.allclose(prediction.width, widths[1:], rtol=0.03)
+    closure_dem = widths[0] - np.array(widths[1:])
+    closure_fast = prediction.initial_width - prediction.width
+    assert np.allclose(closure_fast, closure_dem, rtol=0.2)
+    # the pack compacts far more than its grain-face contacts alone would allow (the old model: 10 %)
+    assert closure_dem[-1] / widths[0] > 0.2 and closure_fast[-1] / prediction.initial_width > 0.2
