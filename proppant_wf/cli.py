@@ -37,12 +37,21 @@ def main(argv: list[str] | None = None) -> int:
     cmp_p = sub.add_parser("compare", help="model against the measurements of a study; writes an HTML report")
     cmp_p.add_argument("study", type=Path, help="study file (YAML)")
     cmp_p.add_argument("--out", type=Path, default=None, help="report file (default: <study>.report.html)")
-    cmp_p.add_argument("--fidelity", choices=("fast",), default="fast", help="model: the fast model")
+    cmp_p.add_argument("--json", action="store_true", help="print one JSON object (the report is still written)")
 
     diag_p = sub.add_parser("diagnose", help="rank the mechanisms missing from the model by evidence")
     diag_p.add_argument("study", type=Path)
     diag_p.add_argument("--json", action="store_true", help="print one JSON object")
-    diag_p.add_argument("--fidelity", choices=("fast",), default="fast")
+    for p in (cmp_p, diag_p):
+        p.add_argument("--fidelity", choices=("fast", "full"), default="fast",
+                       help="fast: the reduced-order model; full: the solver chain through its run cache "
+                            "(small studies; diagnose ranks with the fast model, then confirms on the chain)")
+        p.add_argument("--runs", type=Path, default=None, metavar="DIR",
+                       help="run cache of --fidelity full, one folder per series (default: <study dir>/runs)")
+        p.add_argument("--max-solver-runs", type=int, default=None, metavar="N",
+                       help="--fidelity full refuses a request of more solver runs (closure pressures x series "
+                            "x model variants) than this (default 12)")
+        p.add_argument("--quiet", action="store_true", help="no solver-chain progress lines")
 
     cal_p = sub.add_parser("calibrate", help="add a mechanism, refit, append to the study's error ledger")
     cal_p.add_argument("study", type=Path)
@@ -78,11 +87,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"pwf: {args.sweep}: {exc}", file=sys.stderr)
             return 2
     if args.command in ("compare", "diagnose", "calibrate", "synth"):
+        from .stages.dem import SolverError
+
         try:
             return _evidence(args)
         except CaseError as exc:
             print(f"pwf: {getattr(args, 'study', None) or args.out}: {exc}", file=sys.stderr)
             return 2
+        except SolverError as exc:
+            print(f"pwf: {exc}", file=sys.stderr)
+            return 1
     try:
         case = load(args.case)
         from . import mechanisms
@@ -107,25 +121,56 @@ def _evidence(args) -> int:
         print(study.path)
         return 0
     study = measurements.load_study(args.study)
+    fidelity = getattr(args, "fidelity", "fast")
+    if fidelity == "full":
+        from . import pipeline
+        from .evidence import full
+
+        max_runs = full.DEFAULT_MAX_RUNS if args.max_solver_runs is None else args.max_solver_runs
+        progress = pipeline.Progress(quiet=args.quiet)
+        if args.command == "compare":
+            full.check_budget(study, 1, max_runs, "compare")  # refused before anything runs (diagnose counts
+            # its model variants after the fast ranking, before running any)
+    elif getattr(args, "runs", None) is not None or getattr(args, "max_solver_runs", None) is not None:
+        flag = "--runs" if args.runs is not None else "--max-solver-runs"
+        raise CaseError(f"{flag}: only with --fidelity full")
     if args.command == "diagnose":
         result = diagnose.diagnose(study)
+        full_result = None
+        if fidelity == "full":
+            full_result = full.diagnose_full(study, result, max_runs, args.runs, progress)
         if args.json:
             keys = ("mechanism", "parameters", "rmse_before", "rmse_after", "delta_bic", "lrt_p", "warranted")
-            print(json.dumps({"ranking": [{k: r[k] for k in keys} for r in result["ranking"]],
-                              "verdict": result["verdict"], "ambiguous": result["ambiguous"],
-                              "message": result["message"]}))
+            out = {"fidelity": fidelity, "ranking": [{k: r[k] for k in keys} for r in result["ranking"]],
+                   "verdict": result["verdict"], "ambiguous": result["ambiguous"], "message": result["message"]}
+            if full_result is not None:
+                out["full"] = full_result
+            print(json.dumps(out, default=float))
         else:
             print(diagnose.format_text(result))
+            if full_result is not None:
+                print("full model (solver chain): " + full_result["message"])
+                for line in full_result["before"]["fast_model_only"]:
+                    print(f"  left out of the full model: {line}")
         return 0
     if args.command == "calibrate":
         res, ledger = calibrate.calibrate(study, args.add)
         for entry in ledger:
             params = "; ".join(f"{k} = {v['display']} ({v['interval']})" for k, v in entry["parameters"].items())
             print(f"{entry['version']:40s} reduced chi2 {entry['reduced_chi2']:8.3g}  {params}")
-    result = compare.compare(study)
+    if args.command == "compare" and fidelity == "full":
+        result = compare.compare(study, predict=full.ChainPredictor(study, args.runs, progress))
+    else:
+        result = compare.compare(study)
     out = args.out or study.path.with_suffix(".report.html")
     report.write(study, result, calibrate.read_ledger(study), out)
+    if args.command == "compare" and args.json:
+        print(json.dumps(compare.to_json(result, out), default=float))
+        return 0
     if args.command == "compare":
+        print(f"fidelity: {result['fidelity']}")
+        for line in result.get("solver_chain", {}).get("fast_model_only", []):
+            print(f"left out of the full model: {line}")
         for line in result["where_it_fails"]:
             print(line)
     print(f"report: {out}")

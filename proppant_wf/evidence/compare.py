@@ -60,13 +60,22 @@ def _ranges(p: np.ndarray, bad: np.ndarray) -> list[str]:
     return out
 
 
-def compare(study: Study, mechs=None, scales=None) -> dict[str, Any]:
+def compare(study: Study, mechs=None, scales=None, predict=None) -> dict[str, Any]:
+    """The model (default: the study's current one) against every series.
+
+    ``predict(series, mechs, scales)``: the predictions (``.width``, ``.conductivity`` at the measurement
+    points); default the fast model. A predictor with a ``log`` (:class:`.full.ChainPredictor`) makes this a
+    full-fidelity comparison: the result's ``fidelity`` is ``"full"`` and ``solver_chain`` says what the chain
+    ran and which effects it left to the fast model.
+    """
     if mechs is None:
         mechs, scales, _ = model_state(study)
+    predict = predict or predict_series
+    full = hasattr(predict, "log")
     rows, words = [], []
     chi2_total, n_total = 0.0, 0
     for s in study.series:
-        pred = predict_series(s, mechs, scales)
+        pred = predict(s, mechs, scales)
         rw, rk = series_residuals(s, pred)
         entry: dict[str, Any] = {"series": s.name, "covariates": s.covariates(), "prediction": pred,
                                  "residual_width": rw, "residual_conductivity": rk, "failures": []}
@@ -120,5 +129,40 @@ def compare(study: Study, mechs=None, scales=None) -> dict[str, Any]:
     words.extend(covariate_trends)
     if not words:
         words.append("the model agrees with every series within the measurement uncertainty")
-    return {"series": rows, "where_it_fails": words, "chi2": chi2_total, "n": n_total,
-            "reduced_chi2": chi2_total / max(1, n_total), "mechanisms": mechs, "scales": scales}
+    out = {"series": rows, "where_it_fails": words, "chi2": chi2_total, "n": n_total,
+           "reduced_chi2": chi2_total / max(1, n_total), "mechanisms": mechs, "scales": scales,
+           "fidelity": "full" if full else "fast"}
+    if full:
+        from .full import summary
+
+        out["solver_chain"] = summary(predict.log)
+    return out
+
+
+def to_json(result: dict[str, Any], report_path=None) -> dict[str, Any]:
+    """The comparison as plain data (``pwf compare --json``): the units named in the keys."""
+    from .. import units
+
+    mdft = units.UNITS["conductivity"]["mD*ft"]
+
+    def num(x):
+        return [None if not np.isfinite(v) else float(v) for v in np.asarray(x, dtype=float)]
+
+    series = []
+    for row in result["series"]:
+        pred = row["prediction"]
+        series.append({"series": row["series"], "chi2": row["chi2"], "n": row["n"],
+                       "reduced_chi2": row["reduced_chi2"], "failures": row["failures"],
+                       "closure_pressure_MPa": num(np.asarray(pred.pressure) / 1e6),
+                       "width_mm": num(np.asarray(pred.width) * 1e3),
+                       "conductivity_mD_ft": num(np.asarray(pred.conductivity) / mdft),
+                       "residual_width": num(row["residual_width"]),
+                       "residual_conductivity": num(row["residual_conductivity"])})
+    out = {"fidelity": result["fidelity"], "model": ["embedment", *result["mechanisms"]],
+           "chi2": result["chi2"], "n": result["n"], "reduced_chi2": result["reduced_chi2"],
+           "where_it_fails": result["where_it_fails"], "series": series}
+    if "solver_chain" in result:
+        out["solver_chain"] = result["solver_chain"]
+    if report_path is not None:
+        out["report"] = str(report_path)
+    return out

@@ -53,7 +53,8 @@ def diagnose(study: Study, candidates: list[str] | None = None) -> dict[str, Any
     ranking.sort(key=lambda r: r["delta_bic"])
     warranted = [r for r in ranking if r["warranted"]]
     out: dict[str, Any] = {"ranking": ranking, "verdict": None, "n_points": n,
-                           "reduced_chi2_before": before.reduced_chi2, "ambiguous": None}
+                           "reduced_chi2_before": before.reduced_chi2, "ambiguous": None,
+                           "before": before, "fits": fits}  # the fits, for --fidelity full (evidence.full)
     if not warranted:
         out["message"] = "no missing effect is warranted (no candidate pays for its parameters)"
         return out

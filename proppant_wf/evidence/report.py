@@ -38,11 +38,13 @@ def _plots(study, result) -> list[tuple[str, str]]:
         p = d.pressure[order] / 1e6
         if d.has_width:
             axes[0].errorbar(p, d.width[order] * 1e3, yerr=d.sigma_width[order] * 1e3, fmt="o", ms=3, label="measured")
-        axes[0].plot(p, pred.width[order] * 1e3, "-", label="model")
+        label = "full model (solver chain)" if result.get("fidelity") == "full" else "fast model"
+        axes[0].plot(p, pred.width[order] * 1e3, "-" if result.get("fidelity") != "full" else "s-", ms=4,
+                     label=label)
         axes[0].set(xlabel="closure pressure (MPa)", ylabel="width (mm)", title=s.name)
         if d.has_conductivity:
             axes[1].errorbar(p, d.conductivity[order] / MDFT, yerr=d.sigma_conductivity[order] / MDFT, fmt="o", ms=3)
-        axes[1].plot(p, pred.conductivity[order] / MDFT, "-")
+        axes[1].plot(p, pred.conductivity[order] / MDFT, "-" if result.get("fidelity") != "full" else "s-", ms=4)
         axes[1].set(xlabel="closure pressure (MPa)", ylabel="conductivity (mD·ft)", yscale="log")
         axes[0].legend(fontsize=8)
         out.append((f"{s.name}: model against measurement", _png(fig)))
@@ -86,6 +88,31 @@ def _ledger_plot(ledger) -> str:
     return _png(fig)
 
 
+def _fidelity(result: dict[str, Any]) -> list[str]:
+    """The paragraph that says which model produced the predictions (and, for the chain, what it ran)."""
+    e = html.escape
+    if result.get("fidelity") != "full":
+        return ["<p class='fidelity'>Fidelity: <b>fast</b> (the reduced-order model, docs/fast_model.md).</p>"]
+    chain = result["solver_chain"]
+    parts = ["<p class='fidelity'>Fidelity: <b>full</b> - predictions from the solver chain (pack, LIGGGHTS DEM"
+             " with the rock plates, lattice-Boltzmann flow) at the measured closure pressures: "
+             f"{chain['solver_runs']} solver runs, {chain['seconds']:.1f} s"
+             f"{' (all from the run cache)' if chain['cached'] else ''}.</p>",
+             "<table><tr><th>series</th><th>run directory</th><th>in the chain</th><th>rock E (GPa)</th>"
+             "<th>seconds</th></tr>"]
+    for s in chain["series"]:
+        parts.append(f"<tr><td>{e(s['series'])}</td><td>{e(s['run_dir'])}</td>"
+                     f"<td>{e(', '.join(s['applied']))}{'' if s['coupled'] else ' (rigid plates: coupling off)'}</td>"
+                     f"<td>{s['rock_youngs_modulus_GPa']:.4g}</td>"
+                     f"<td>{s['seconds']:.1f}{' cached' if s['cached'] else ''}</td></tr>")
+    parts.append("</table>")
+    if chain["fast_model_only"]:
+        parts.append("<p>Left out of the full-model predictions:</p><ul>")
+        parts.extend(f"<li>{e(line)}</li>" for line in chain["fast_model_only"])
+        parts.append("</ul>")
+    return parts
+
+
 def write(study, result: dict[str, Any], ledger: list[dict[str, Any]], path: str | Path) -> Path:
     path = Path(path)
     e = html.escape
@@ -95,6 +122,7 @@ def write(study, result: dict[str, Any], ledger: list[dict[str, Any]], path: str
              f"<h1>{e(study.name)}</h1>",
              f"<p>Model: embedment{''.join(' + ' + e(m) for m in result['mechanisms'])}; "
              f"reduced chi2 = {result['reduced_chi2']:.3g} over {result['n']} points.</p>",
+             *_fidelity(result),
              "<h2>Where it fails</h2><ul>", *[f"<li>{e(w)}</li>" for w in result["where_it_fails"]], "</ul>",
              "<h2>Fit per series</h2><table><tr><th>series</th><th>points</th><th>chi2/n</th><th>failures</th></tr>"]
     for row in result["series"]:

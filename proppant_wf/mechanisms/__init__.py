@@ -7,6 +7,11 @@ default, prior) and acts only through hooks:
   :meth:`Mechanism.between_increments` (the particle set between load increments, e.g. crushing),
   :meth:`Mechanism.plate_geometry` (the fracture faces), :meth:`Mechanism.pore_space` and
   :meth:`Mechanism.permeability` (the flow stage);
+* solver chain through the case: :meth:`Mechanism.apply_to_case` - the case the chain runs with the
+  effect at given parameters, for an effect that changes only inputs the chain already uses (softening:
+  the rock's Young's modulus). A mechanism that overrides it is *in the solver chain*
+  (:func:`in_solver_chain`); full-fidelity evidence (``pwf compare|diagnose --fidelity full``) applies
+  it and reports every other one as "not in the solver chain yet - fast model only";
 * fast model (:mod:`proppant_wf.fast`): :meth:`Mechanism.fast_material`, :meth:`Mechanism.fast_load`,
   :meth:`Mechanism.fast_embedment`, :meth:`Mechanism.fast_pore`.
 
@@ -128,6 +133,16 @@ class Mechanism:
         """The permeability (m^2) after the flow solve."""
         return k
 
+    def apply_to_case(self, case, params: dict[str, float]):
+        """The case the solver chain should run to show this effect at ``params`` (SI, conditions filled in),
+        as a new :class:`proppant_wf.case.Case` (``dataclasses.replace``); ``case`` itself is not changed.
+
+        Override it only when the chain represents the effect: intrinsically (``embedment``: return the case
+        unchanged) or because the effect acts only through case inputs the chain already uses (``softening``:
+        a lower rock modulus). The base returns ``None``: not in the solver chain (yet).
+        """
+        return None
+
     # -- fast-model hooks (state: proppant_wf.fast.State, arrays over the measurement points) ---------
     def fast_material(self, state, params: dict[str, float]) -> None:
         """Material properties (state.rock_E, state.grain_E, ...)."""
@@ -143,6 +158,36 @@ class Mechanism:
 
     def __repr__(self) -> str:
         return f"<mechanism {self.name}>"
+
+
+def in_solver_chain(mech: Mechanism) -> bool:
+    """Whether the solver chain represents ``mech`` (it overrides :meth:`Mechanism.apply_to_case`)."""
+    return type(mech).apply_to_case is not Mechanism.apply_to_case
+
+
+MATERIAL_FIELDS = {"rock_youngs_modulus": ("rock", "youngs_modulus"), "rock_poisson_ratio": ("rock", "poisson_ratio"),
+                   "proppant_youngs_modulus": ("proppant", "youngs_modulus"),
+                   "proppant_poisson_ratio": ("proppant", "poisson_ratio")}
+
+
+def material_props(case) -> dict[str, float]:
+    """The material properties a :meth:`Mechanism.material` hook reads, from a case."""
+    return {key: float(getattr(getattr(case, section), attr)) for key, (section, attr) in MATERIAL_FIELDS.items()}
+
+
+def case_with_material(case, props: dict[str, float]):
+    """``case`` with the material properties ``props`` (as :func:`material_props` names them)."""
+    import dataclasses
+
+    changes: dict[str, dict[str, float]] = {}
+    for key, value in props.items():
+        if key not in MATERIAL_FIELDS:
+            raise KeyError(f"{key}: not a material property of the case; known: {', '.join(MATERIAL_FIELDS)}")
+        section, attr = MATERIAL_FIELDS[key]
+        if float(getattr(getattr(case, section), attr)) != float(value):
+            changes.setdefault(section, {})[attr] = float(value)
+    return dataclasses.replace(case, **{section: dataclasses.replace(getattr(case, section), **kw)
+                                        for section, kw in changes.items()})
 
 
 _REGISTRY: dict[str, Mechanism] | None = None

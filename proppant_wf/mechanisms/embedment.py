@@ -1,7 +1,9 @@
 """``embedment`` (always on): elastic indentation of the rock faces under the grains.
 
-Solver chain: the rock stage's elastic plates under the DEM contact forces. Fast model: Hertz contact of
-a sphere on a half-space (done in :mod:`proppant_wf.fast`); this module has no parameters.
+Solver chain: intrinsic - the DEM's Hertz contacts with the rock's modulus and, with ``coupling.enabled``,
+the rock stage's elastic FE plates under the DEM contact forces (``apply_to_case`` returns the case
+unchanged). Fast model: Hertz contact of a sphere on a half-space (done in :mod:`proppant_wf.fast`); this
+module has no parameters.
 """
 
 from __future__ import annotations
@@ -14,6 +16,9 @@ class Embedment(Mechanism):
     always_on = True
     parameters = ()
     doc = "Elastic (Hertz) indentation of the rock under each grain; always on."
+
+    def apply_to_case(self, case, params):
+        return case  # the chain's contacts and rock plates are this effect
 
 
 MECHANISM = Embedment
