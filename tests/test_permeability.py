@@ -81,3 +81,22 @@ def test_a_slit_between_whole_voxels_has_the_cubic_law_conductivity(tmp_path, ap
     assert out["porosity"] == pytest.approx(1.0, abs=0.05 / aperture_voxels)
     # k w = h^3 / 12 (with the TRT magic parameter's known +1/(2 N^2) on N layers)
     assert out["conductivity"] == pytest.approx(h**3 / 12, rel=0.01)
+
+
+@pytest.mark.solver
+def test_permeability_converges_with_resolution(tmp_path, capsys):
+    # one pack (2 x 2 spheres of 0.5 mm pressed between plates 0.46 mm apart) at 12, 17 and 25 voxels/diameter;
+    # measured 783 / 771 / 797 um2
+    ks = []
+    for voxel in (0.04e-3, 0.03e-3, 0.02e-3):
+        stage = tmp_path / f"v{voxel * 1e6:.0f}"
+        stage.mkdir()
+        box = fake_dem(stage / "dem.npz")
+        case = small_case(plates={"length_x": f"{box * 1e3} mm", "length_y": f"{box * 1e3} mm"},
+                          flow={"voxel": f"{voxel * 1e3} mm", "directions": ["x"]})
+        ks.append(permeability.run_flow(stage, case, stage / "dem.npz")["k"])
+    with capsys.disabled():
+        print("\nk at 0.04 / 0.03 / 0.02 mm voxels: " + " / ".join(f"{k * 1e12:.2f} um2" for k in ks))
+    # the staircase error of the spheres is not monotone at 12-25 voxels per diameter (docs/flow.md: Zick-Homsy
+    # +0.5 % at 20, -2.2 % at 40), so the bar is the spread: within 4 % of the finest
+    assert np.max(np.abs(np.array(ks) / ks[-1] - 1)) < 0.04

@@ -46,7 +46,6 @@ OpenFOAM is found on ``PATH`` (Debian's ``openfoam`` package puts it in ``/usr/b
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import os
@@ -65,6 +64,21 @@ from typing import Any
 
 import jinja2
 import numpy as np
+
+from .flow_stage import (
+    DIRECTIONS,
+    OUTPUT_FILE,
+    FlowInputError,
+    FlowStageError,
+    load_mask,
+    parse_directions,
+    read_input_json,
+    run_subprocess,
+    si_value,
+    stage_main,
+    tail,
+    write_json_atomic,
+)
 
 __all__ = [
     "OpenFOAMSettings",
@@ -85,24 +99,12 @@ __all__ = [
 log = logging.getLogger("proppant_wf.flow_openfoam")
 
 TEMPLATES = Path(__file__).resolve().parent.parent / "templates" / "openfoam"
-DIRECTIONS = {"x": 0, "y": 1, "z": 2}
-MASK_FILE = "mask.npy"
-INPUT_FILE = "flow_input.json"
-OUTPUT_FILE = "flow_output.json"
 LOG_FILE = "flow_openfoam.log"
 CASES_DIR = "openfoam"
 STOP_FILE = "STOP"
 TOOLS = ("blockMesh", "subsetMesh", "simpleFoam")
 PARALLEL_TOOLS = ("decomposePar", "mpirun")
 DEFAULT_PROJECT_DIR = "/usr/share/openfoam"
-
-
-class FlowStageError(RuntimeError):
-    """The flow stage failed; the message names the log file to read."""
-
-
-class FlowInputError(ValueError):
-    """A stage input (``mask.npy``, ``flow_input.json``) is missing or wrong; the message names the key."""
 
 
 class OpenFOAMNotFoundError(FlowStageError):
@@ -517,7 +519,7 @@ class OpenFOAMFlowSolver:
         text = log_path.read_text(errors="replace")
         if proc.returncode != 0:
             raise FlowStageError(f"{name} failed in {case} (exit status {proc.returncode}); see {log_path}\n"
-                                 + _tail(text))
+                                 + tail(text))
         return text
 
     def _processes(self, n_cells: int) -> int:
@@ -732,7 +734,7 @@ class OpenFOAMFlowSolver:
                                  f"{monitor.iteration}); see {log_path}")
         if rc != 0:
             raise FlowStageError(f"simpleFoam failed in {case} (exit status {rc}); see {log_path}\n"
-                                 + _tail(log_path.read_text(errors="replace")))
+                                 + tail(log_path.read_text(errors="replace")))
         return monitor, _openfoam_version("".join(head)), rc
 
     def _result(self, direction: str, case: Path, force: float, u_darcy: float, u_cells: float, steps: int,
@@ -813,10 +815,6 @@ def _mesh_cells(case: Path) -> int | None:
     return int(m.group(1)) if m else None
 
 
-def _tail(text: str, lines: int = 15) -> str:
-    return "\n".join(text.strip().splitlines()[-lines:])
-
-
 def permeability(mask: np.ndarray, voxel: float, direction: str = "x", *, case_dir: str | Path | None = None,
                  settings: OpenFOAMSettings | None = None, **options: Any) -> PermeabilityResult:
     """Permeability (m^2) of a voxel mask along one direction with simpleFoam, run in-process.
@@ -844,10 +842,6 @@ def permeability(mask: np.ndarray, voxel: float, direction: str = "x", *, case_d
 _LB_ONLY = {"tau", "magic", "check_interval", "max_steps", "dtype", "target", "warm_start", "pin_steps"}
 
 
-# one atomic JSON writer for both backends (it also gives the file the usual permissions)
-from .flow_lbm import _write_json_atomic  # noqa: E402
-
-
 def read_flow_input(stage_dir: str | Path) -> dict[str, Any]:
     """Read ``flow_input.json`` and return it normalised (SI floats, defaults filled in).
 
@@ -862,17 +856,7 @@ def read_flow_input(stage_dir: str | Path) -> dict[str, Any]:
     ``cells_per_process``, ``keep_filtered_pockets``. LB-only keys are ignored.
     """
     stage_dir = Path(stage_dir)
-    path = stage_dir / INPUT_FILE
-    try:
-        raw = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FlowInputError(f"{path} is missing") from None
-    except json.JSONDecodeError as exc:
-        raise FlowInputError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(raw, dict):
-        raise FlowInputError(f"{path}: expected a JSON object")
-    if "voxel" not in raw:
-        raise FlowInputError(f"{path}: 'voxel' (voxel edge length, m) is required")
+    raw, path = read_input_json(stage_dir)
     try:
         return _parse_flow_input(raw, path)
     except FlowInputError:
@@ -889,20 +873,10 @@ def _parse_flow_input(raw: dict[str, Any], path: Path) -> dict[str, Any]:
     merged = {k: v for k, v in raw.items() if k != "openfoam"}
     merged.update(of)
 
-    from proppant_wf import units
-
     def si(key: str, dimension: str, default: float | None = None) -> float | None:
-        value = merged.get(key, default)
-        if isinstance(value, str):
-            return units.parse(value, dimension, key)
-        return None if value is None else float(value)
+        return si_value(merged, key, dimension, default)
 
-    directions = merged.get("directions", ["x", "y"])
-    if isinstance(directions, str):
-        directions = [directions]
-    bad = [d for d in directions if d not in DIRECTIONS]
-    if bad or not directions:
-        raise FlowInputError(f"{path}: directions must be a list of 'x', 'y', 'z', got {directions!r}")
+    directions = parse_directions(merged, path)
     fields = {"tolerance": float, "consecutive": int, "min_iterations": int, "max_iterations": int,
               "z_boundary": str, "reynolds_target": float, "cells_per_process": int, "relax_u": float,
               "p_tolerance": float, "p_rel_tol": float, "u_tolerance": float, "u_rel_tol": float,
@@ -935,21 +909,7 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
     stage_dir = Path(stage_dir)
     (stage_dir / OUTPUT_FILE).unlink(missing_ok=True)  # a failed rerun must not leave a stale result
     cfg = read_flow_input(stage_dir)
-    mask_path = stage_dir / MASK_FILE
-    if not mask_path.exists():
-        raise FlowInputError(f"{mask_path} is missing")
-    try:
-        mask = np.load(mask_path, allow_pickle=False)
-    except ValueError as exc:
-        raise FlowInputError(f"{mask_path}: not a numpy array file ({exc})") from None
-    if mask.ndim != 3:
-        raise FlowInputError(f"{mask_path}: expected a 3-D mask (nx, ny, nz), got shape {mask.shape}")
-    if mask.dtype != bool:
-        if not np.isin(mask, (0, 1)).all():
-            raise FlowInputError(f"{mask_path}: expected a bool mask (solid=True), got dtype {mask.dtype}")
-        mask = mask.astype(bool)
-    if mask.all():
-        raise FlowInputError(f"{mask_path}: the mask has no fluid voxel")
+    mask = load_mask(stage_dir)
     settings: OpenFOAMSettings = cfg["settings"]
     env_processes = os.environ.get("PWF_OPENFOAM_PROCESSES", "").strip()
     if env_processes:
@@ -986,7 +946,7 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
         "cases": {d: str(Path(r.case_dir).relative_to(stage_dir)) for d, r in results.items()},
         "directions": {d: r.to_dict() for d, r in results.items()},
     })
-    _write_json_atomic(stage_dir / OUTPUT_FILE, out)
+    write_json_atomic(stage_dir / OUTPUT_FILE, out)
     return out
 
 
@@ -1000,58 +960,15 @@ def run_flow_stage(stage_dir: str | Path, python: str | None = None, threads: in
     """
     stage_dir = Path(stage_dir).resolve()
     openfoam_environment()  # fail early, with the install hint, when OpenFOAM is missing
-    log_path = stage_dir / LOG_FILE
     env = dict(os.environ)
     if threads:
         env["PWF_OPENFOAM_PROCESSES"] = str(int(threads))
-    cmd = [python or sys.executable, "-m", "proppant_wf.stages.flow_openfoam", str(stage_dir)]
-    try:
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
-    except subprocess.TimeoutExpired as exc:
-        raise FlowStageError(f"flow stage in {stage_dir} timed out after {timeout} s; see {log_path}") from exc
-    out_path = stage_dir / OUTPUT_FILE
-    if proc.returncode != 0 or not out_path.exists():
-        stderr_tail = _tail(proc.stderr)
-        if proc.stderr.strip():
-            with open(log_path, "a") as fh:
-                fh.write("--- stderr of the flow subprocess ---\n" + proc.stderr)
-        log_tail = _tail(log_path.read_text(errors="replace"), 10) if log_path.exists() else ""
-        why = f"exit status {proc.returncode}" if proc.returncode else f"no {OUTPUT_FILE} written"
-        raise FlowStageError(f"flow stage failed in {stage_dir} ({why}); see {log_path}\n"
-                             f"{log_tail or stderr_tail}")
-    return json.loads(out_path.read_text())
+    return run_subprocess("flow_openfoam", stage_dir, LOG_FILE, env, python, timeout)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: ``python -m proppant_wf.stages.flow_openfoam STAGE_DIR``."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    if len(args) != 1 or args[0] in ("-h", "--help"):
-        print("usage: python -m proppant_wf.stages.flow_openfoam STAGE_DIR", file=sys.stderr)
-        return 2
-    stage_dir = Path(args[0])
-    if not stage_dir.is_dir():
-        print(f"flow_openfoam: {stage_dir} is not a directory", file=sys.stderr)
-        return 2
-    handler = logging.FileHandler(stage_dir / LOG_FILE, mode="a")
-    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
-    root = logging.getLogger("proppant_wf")
-    root.addHandler(handler)
-    root.setLevel(logging.INFO)
-    try:
-        out = run_stage(stage_dir)
-    except FlowInputError as exc:
-        log.error("bad input: %s", exc)
-        print(f"flow_openfoam: {exc} (see {stage_dir / LOG_FILE})", file=sys.stderr)
-        return 2
-    except Exception as exc:
-        log.exception("flow stage failed: %s", exc)
-        print(f"flow_openfoam: {exc} (see {stage_dir / LOG_FILE})", file=sys.stderr)
-        return 1
-    finally:
-        handler.flush()
-    log.info("wrote %s", stage_dir / OUTPUT_FILE)
-    print(json.dumps({k: out[k] for k in ("kx_m2", "ky_m2", "porosity", "Re", "converged")}))
-    return 0
+    return stage_main("flow_openfoam", argv, run_stage, LOG_FILE)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,178 @@
+"""The file contract both flow backends share (stages/flow_lbm.py, stages/flow_openfoam.py).
+
+A backend runs as ``python -m proppant_wf.stages.<backend> STAGE_DIR``: it reads ``mask.npy`` and
+``flow_input.json`` from the stage directory, writes ``flow_output.json`` atomically and logs to its own log
+file there. This module holds what is the same for both: the errors, reading and checking the inputs,
+the atomic JSON writer, the command-line entry and the parent's side of the subprocess.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["FlowInputError", "FlowStageError", "MASK_FILE", "INPUT_FILE", "OUTPUT_FILE", "DIRECTIONS",
+           "read_input_json", "parse_directions", "si_value", "load_mask", "write_json_atomic", "stage_main",
+           "run_subprocess", "tail"]
+
+MASK_FILE = "mask.npy"
+INPUT_FILE = "flow_input.json"
+OUTPUT_FILE = "flow_output.json"
+DIRECTIONS = {"x": 0, "y": 1, "z": 2}
+
+
+class FlowStageError(RuntimeError):
+    """The flow stage failed; the message names the log file to read."""
+
+
+class FlowInputError(ValueError):
+    """A stage input (``mask.npy``, ``flow_input.json``) is missing or wrong; the message names the key."""
+
+
+def tail(text: str, lines: int = 15) -> str:
+    """The last ``lines`` lines of ``text``."""
+    return "\n".join(text.strip().splitlines()[-lines:])
+
+
+def read_input_json(stage_dir: Path) -> tuple[dict[str, Any], Path]:
+    """``flow_input.json`` of a stage as a dict (with the required ``voxel``), and its path."""
+    path = Path(stage_dir) / INPUT_FILE
+    try:
+        raw = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FlowInputError(f"{path} is missing") from None
+    except json.JSONDecodeError as exc:
+        raise FlowInputError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(raw, dict):
+        raise FlowInputError(f"{path}: expected a JSON object")
+    if "voxel" not in raw:
+        raise FlowInputError(f"{path}: 'voxel' (voxel edge length, m) is required")
+    return raw, path
+
+
+def parse_directions(raw: Mapping[str, Any], path: Path) -> list[str]:
+    """The flow directions of an input (default x and y), checked."""
+    directions = raw.get("directions", ["x", "y"])
+    if isinstance(directions, str):
+        directions = [directions]
+    bad = [d for d in directions if d not in DIRECTIONS]
+    if bad or not directions:
+        raise FlowInputError(f"{path}: directions must be a list of 'x', 'y', 'z', got {directions!r}")
+    return list(directions)
+
+
+def si_value(raw: Mapping[str, Any], key: str, dimension: str, default: float | None = None) -> float | None:
+    """A number (SI) or a string with a unit (``"0.02 mm"``) of an input, in SI."""
+    from proppant_wf import units
+
+    value = raw.get(key, default)
+    if isinstance(value, str):
+        return units.parse(value, dimension, key)
+    return None if value is None else float(value)
+
+
+def load_mask(stage_dir: Path) -> np.ndarray:
+    """``mask.npy`` of a stage: a 3-D bool array (``True`` = solid) with at least one fluid voxel."""
+    mask_path = Path(stage_dir) / MASK_FILE
+    if not mask_path.exists():
+        raise FlowInputError(f"{mask_path} is missing")
+    try:
+        mask = np.load(mask_path, allow_pickle=False)
+    except ValueError as exc:
+        raise FlowInputError(f"{mask_path}: not a numpy array file ({exc})") from None
+    if mask.ndim != 3:
+        raise FlowInputError(f"{mask_path}: expected a 3-D mask (nx, ny, nz), got shape {mask.shape}")
+    if mask.dtype != bool:
+        if not np.isin(mask, (0, 1)).all():
+            raise FlowInputError(f"{mask_path}: expected a bool mask (solid=True), got dtype {mask.dtype}")
+        mask = mask.astype(bool)
+    if mask.all():
+        raise FlowInputError(f"{mask_path}: the mask has no fluid voxel")
+    return mask
+
+
+def write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
+    """Write ``data`` as JSON to ``path`` via a temporary file and ``os.replace``, with the permissions
+    ``open()`` would give (``mkstemp`` makes 0600)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=2, allow_nan=True)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def stage_main(prog: str, argv: Sequence[str] | None, run_stage: Callable[[Path], dict[str, Any]],
+               log_file: str) -> int:
+    """Command line ``python -m proppant_wf.stages.<prog> STAGE_DIR``: 0 done, 2 bad input, 1 failure."""
+    log = logging.getLogger(f"proppant_wf.{prog}")
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) != 1 or args[0] in ("-h", "--help"):
+        print(f"usage: python -m proppant_wf.stages.{prog} STAGE_DIR", file=sys.stderr)
+        return 2
+    stage_dir = Path(args[0])
+    if not stage_dir.is_dir():
+        print(f"{prog}: {stage_dir} is not a directory", file=sys.stderr)
+        return 2
+    handler = logging.FileHandler(stage_dir / log_file, mode="a")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    root = logging.getLogger("proppant_wf")
+    root.addHandler(handler)
+    root.setLevel(logging.INFO)
+    try:
+        out = run_stage(stage_dir)
+    except FlowInputError as exc:
+        log.error("bad input: %s", exc)
+        print(f"{prog}: {exc} (see {stage_dir / log_file})", file=sys.stderr)
+        return 2
+    except Exception as exc:
+        log.exception("flow stage failed: %s", exc)
+        print(f"{prog}: {exc} (see {stage_dir / log_file})", file=sys.stderr)
+        return 1
+    finally:
+        handler.flush()
+    log.info("wrote %s", stage_dir / OUTPUT_FILE)
+    print(json.dumps({k: out[k] for k in ("kx_m2", "ky_m2", "porosity", "Re", "converged")}))
+    return 0
+
+
+def run_subprocess(prog: str, stage_dir: str | Path, log_file: str, env: Mapping[str, str],
+                   python: str | None = None, timeout: float | None = None) -> dict[str, Any]:
+    """Run ``python -m proppant_wf.stages.<prog> STAGE_DIR`` and return its ``flow_output.json``.
+
+    Raises :class:`FlowStageError` naming the stage's log file (with its last lines) when the process fails,
+    times out or writes no output; the subprocess's stderr is appended to that log.
+    """
+    stage_dir = Path(stage_dir).resolve()
+    log_path = stage_dir / log_file
+    cmd = [python or sys.executable, "-m", f"proppant_wf.stages.{prog}", str(stage_dir)]
+    try:
+        proc = subprocess.run(cmd, env=dict(env), capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired as exc:
+        raise FlowStageError(f"flow stage in {stage_dir} timed out after {timeout} s; see {log_path}") from exc
+    out_path = stage_dir / OUTPUT_FILE
+    if proc.returncode != 0 or not out_path.exists():
+        if proc.stderr.strip():
+            with open(log_path, "a") as fh:
+                fh.write("--- stderr of the flow subprocess ---\n" + proc.stderr)
+        log_tail = tail(log_path.read_text(errors="replace"), 10) if log_path.exists() else ""
+        why = f"exit status {proc.returncode}" if proc.returncode else f"no {OUTPUT_FILE} written"
+        raise FlowStageError(f"flow stage failed in {stage_dir} ({why}); see {log_path}\n"
+                             f"{log_tail or tail(proc.stderr)}")
+    return json.loads(out_path.read_text())
