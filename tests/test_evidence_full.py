@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import subprocess
 import sys
 import time
@@ -246,7 +247,16 @@ def test_compare_full_fidelity_through_the_solver_chain_and_its_cache(tmp_path, 
     second, t_second = _pwf("compare", str(path), "--fidelity", "full", "--json")
     assert second.returncode == 0, second.stderr
     again = json.loads(second.stdout)
-    assert again["solver_chain"]["cached"] and second.stderr.count(": cached") == 2 * 6  # pack, 3 dem, 2 flow
+    assert again["solver_chain"]["cached"]
+    stages = [m for m in re.findall(r"\] (\w[^:\n]*): (cached|\d+\.\d s)", second.stderr) if m[0] != "results"]
+    assert len(stages) >= 2 * 6 and all(how == "cached" for _, how in stages), stages  # pack, 3 dem, 2 flow each
     assert [s["width_mm"] for s in again["series"]] == [s["width_mm"] for s in res["series"]]
     assert t_second < 0.5 * t_first and t_second < 20.0, (t_first, t_second)
     print(f"compare --fidelity full: {t_first:.1f} s, cached rerun {t_second:.1f} s")
+
+
+def test_the_fast_report_and_json_say_fast(six_series, capsys):
+    assert cli.main(["compare", str(six_series.path), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["fidelity"] == "fast" and "solver_chain" not in res
+    assert "Fidelity: <b>fast</b>" in six_series.path.with_suffix(".report.html").read_text()
