@@ -95,7 +95,8 @@ def _fidelity(result: dict[str, Any]) -> list[str]:
         return ["<p class='fidelity'>Fidelity: <b>fast</b> (the reduced-order model, docs/fast_model.md).</p>"]
     chain = result["solver_chain"]
     parts = ["<p class='fidelity'>Fidelity: <b>full</b> - predictions from the solver chain (pack, LIGGGHTS DEM"
-             " with the rock plates, lattice-Boltzmann flow) at the measured closure pressures: "
+             " - coupled to the FE rock plates where the case says so - lattice-Boltzmann flow) at the measured"
+             " closure pressures: "
              f"{chain['solver_runs']} solver runs, {chain['seconds']:.1f} s"
              f"{' (all from the run cache)' if chain['cached'] else ''}.</p>",
              "<table><tr><th>series</th><th>run directory</th><th>in the chain</th><th>rock E (GPa)</th>"
