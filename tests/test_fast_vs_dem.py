@@ -14,18 +14,27 @@ from proppant_wf.stages import dem
 pytestmark = [pytest.mark.solver, pytest.mark.slow]
 
 
-def test_fast_model_follows_the_dem_on_a_polydisperse_monolayer(tmp_path):
-    case = case_mod.from_dict({"proppant": {"type": "ceramic", "sieve": "20/40"}, "rock": "sandstone_2h",
-                               "plates": {"length_x": "10 mm", "length_y": "10 mm", "thickness": "5 mm"}})
+def dem_widths(case: case_mod.Case, root, held: bool = True) -> list[float]:
+    """Widths of the case's own pack at the seating and every closure pressure, from real LIGGGHTS steps.
+
+    ``held=False`` checks only that the force was reached (a loose multilayer keeps rattlers whose kinetic
+    energy can stay above the hold tolerance; its width is converged to ~10 nm, docs/fast_model.md)."""
     pack = packing.build(case)
     widths, previous = [], None
     for i, p in enumerate((case.dem.seating_pressure, *case.closure_pressures)):
-        step = tmp_path / f"s{i}"
+        step = root / f"s{i}"
         step.mkdir()
         info = dem.run_step(step, case, pack, p, f"s{i}", previous)
-        assert info["held"]
+        assert info["held"] if held else info["force_error"] <= case.dem.force_tolerance
         widths.append(info["width"])
         previous = step
+    return widths
+
+
+def test_fast_model_follows_the_dem_on_a_polydisperse_monolayer(tmp_path):
+    case = case_mod.from_dict({"proppant": {"type": "ceramic", "sieve": "20/40"}, "rock": "sandstone_2h",
+                               "plates": {"length_x": "10 mm", "length_y": "10 mm", "thickness": "5 mm"}})
+    widths = dem_widths(case, tmp_path)
     prediction = fast.predict(case)
     assert prediction.initial_width == pytest.approx(widths[0], rel=0.02)
     assert np.allclose(prediction.width, widths[1:], rtol=0.02)
@@ -47,17 +56,7 @@ def test_fast_model_follows_the_dem_on_a_two_layer_pack(tmp_path):
     case = case_mod.from_dict({"proppant": {"type": "ceramic", "sieve": "20/40"}, "rock": "sandstone_21d",
                                "concentration": {"layers": 2}, "dem": {"seed": 4},
                                "plates": {"length_x": "4 mm", "length_y": "4 mm", "thickness": "5 mm"}})
-    pack = packing.build(case)
-    widths, previous = [], None
-    for i, p in enumerate((case.dem.seating_pressure, *case.closure_pressures)):
-        step = tmp_path / f"s{i}"
-        step.mkdir()
-        info = dem.run_step(step, case, pack, p, f"s{i}", previous)
-        # the loose 2-layer pack keeps rattlers whose kinetic energy can stay above the hold tolerance:
-        # the force must be reached, the width is converged to ~10 nm (docs/fast_model.md)
-        assert info["force_error"] <= case.dem.force_tolerance
-        widths.append(info["width"])
-        previous = step
+    widths = dem_widths(case, tmp_path, held=False)
     prediction = fast.predict(case, mechanisms=[])
     assert prediction.initial_width == pytest.approx(widths[0], rel=0.03)
     assert np.allclose(prediction.width, widths[1:], rtol=0.03)
