@@ -64,11 +64,36 @@ def bandwidth(total_bytes: float = 2.9e9, threads: int | None = None, repeats: i
     return 24.0 * n / best
 
 
+def step_profile(solver: flow_lbm.LBMFlowSolver, pairs: int = 5) -> dict[str, float]:
+    """Seconds per step of each part of the LB step (periodic ghost sync, bounce-back, stream-collide
+    kernel), timed one call at a time; the median over ``pairs`` step pairs (robust to other jobs)."""
+    s = solver.settings
+    force = solver.auto_force()
+    sequences = solver._build_calls({"omega_e": s.omega_even, "omega_o": s.omega_odd,
+                                     "F_x": force, "F_y": 0.0, "F_z": 0.0})
+    times: dict[str, list[float]] = {}
+    for _ in range(pairs):
+        for seq in sequences:
+            for i, (func, kwargs) in enumerate(seq):
+                name = "sync" if i == 0 else "stream-collide" if i == len(seq) - 1 else "bounce-back"
+                t = time.perf_counter()
+                func(**kwargs)
+                times.setdefault(name, []).append(time.perf_counter() - t)
+    return {name: float(np.median(v)) for name, v in times.items()}
+
+
 def monolayer_mask(size: int, voxel: float, squeeze: float = 1.0) -> np.ndarray:
-    """A 20/40 ceramic monolayer of size x size voxels, grains resting on the bottom face."""
+    """A 20/40 ceramic monolayer of size x size voxels, grains resting on the bottom face (the first DEM seed
+    from 1 up whose random start packs; the same pack for every ``squeeze``)."""
     length = f"{size * voxel * 1e3} mm"
-    c = case_mod.from_dict({"plates": {"length_x": length, "length_y": length}})
-    p = packing.build(c)
+    for seed in range(1, 9):  # a dense random start occasionally jams: take the first seed that packs
+        c = case_mod.from_dict({"plates": {"length_x": length, "length_y": length}, "dem": {"seed": seed}})
+        try:
+            p = packing.build(c)
+            break
+        except RuntimeError:
+            if seed == 8:
+                raise
     top = p.top * 0.92 * squeeze  # pressed: the tallest grains cut by the top face
     centers = p.centers.copy()
     centers[:, 2] *= 0.92 * squeeze
@@ -93,10 +118,18 @@ def main() -> None:
     settings = flow_lbm.FlowSettings(dtype=args.dtype, max_steps=args.steps, tolerance=1e-30,
                                      check_interval=args.steps)
     t = time.perf_counter()
-    result = flow_lbm.permeability(mask, voxel, "x", settings=settings, keep_velocity=False)
+    solver = flow_lbm.LBMFlowSolver(mask, voxel, settings)
+    result = solver.run("x", keep_velocity=False)
     print(f"LB full step on {mask.shape} (porosity {voxelize.porosity(mask):.2f}): {result.mlups:.1f} MLUPS "
           f"= {result.mlups / bound:.2f} of the bound (setup {result.setup_s:.1f} s, "
           f"run {time.perf_counter() - t:.1f} s)")
+    bw_after = bandwidth()
+    print(f"bandwidth again after the LB run: {bw_after / 1e9:.1f} GB/s; ratio against the higher of the two: "
+          f"{result.mlups / (max(bw, bw_after) / BYTES_PER_UPDATE[args.dtype] / 1e6):.2f}")
+    parts = step_profile(solver)
+    print("  per step: " + ", ".join(f"{name} {1e3 * sec:.0f} ms ({solver.n_cells / sec / 1e6:.0f} MLUPS alone)"
+                                     for name, sec in parts.items()))
+    del solver
 
     small = monolayer_mask(args.converge_size, voxel)
     lb = flow_lbm.permeability(small, voxel, "x")
@@ -119,7 +152,8 @@ def main() -> None:
         velocity, density = flow_lbm.load_warm_start(saved, thinner, solver.settings, solver.auto_force())
         warm = solver.run("x", initial_velocity=velocity, initial_density=density, keep_velocity=False)
     print(f"warm start at the next pressure: {warm.steps} steps against {cold.steps} cold "
-          f"(ratio {warm.steps / cold.steps:.2f}); k {warm.permeability_m2:.4g} vs {cold.permeability_m2:.4g}")
+          f"(ratio {warm.steps / cold.steps:.2f}); k {warm.permeability_m2:.6g} vs {cold.permeability_m2:.6g} "
+          f"({warm.permeability_m2 / cold.permeability_m2 - 1:+.1e})")
 
 
 if __name__ == "__main__":
