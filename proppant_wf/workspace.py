@@ -56,9 +56,22 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 def atomic_save_npz(path: Path, **arrays: Any) -> None:
     """``numpy.savez`` through a temporary file."""
+    _atomic_npz(Path(path), np.savez, arrays)
+
+
+def atomic_save_npz_compressed(path: Path, **arrays: Any) -> None:
+    """``numpy.savez_compressed`` through a temporary file (large fields that compress well)."""
+    _atomic_npz(Path(path), np.savez_compressed, arrays)
+
+
+def _atomic_npz(path: Path, save: Any, arrays: dict[str, Any]) -> None:
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    try:
+        save(tmp, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 @dataclass

@@ -38,12 +38,9 @@ from pathlib import Path
 # pystencils reads its cache directory when it is imported: set the default before any import of it.
 os.environ.setdefault("XDG_CACHE_HOME", str(Path.home() / ".cache" / "proppant_wf"))
 
-import json  # noqa: E402
 import logging  # noqa: E402
 import math  # noqa: E402
-import subprocess  # noqa: E402
 import sys  # noqa: E402
-import tempfile  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
 from collections.abc import Mapping, Sequence  # noqa: E402
@@ -51,6 +48,23 @@ from dataclasses import asdict, dataclass, field  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
+
+from ..workspace import atomic_save_npz_compressed  # noqa: E402
+from .flow_stage import (  # noqa: E402
+    DIRECTIONS,
+    OUTPUT_FILE,
+    FlowInputError,
+    FlowStageError,
+    hydraulic_diameter,
+    load_mask,
+    parse_directions,
+    pore_geometry,
+    read_input_json,
+    run_subprocess,
+    si_value,
+    stage_main,
+    write_json_atomic,
+)
 
 __all__ = [
     "FlowSettings",
@@ -70,20 +84,8 @@ __all__ = [
 
 log = logging.getLogger("proppant_wf.flow_lbm")
 
-DIRECTIONS = {"x": 0, "y": 1, "z": 2}
-MASK_FILE = "mask.npy"
-INPUT_FILE = "flow_input.json"
-OUTPUT_FILE = "flow_output.json"
 LOG_FILE = "flow_lbm.log"
 _SRC, _DST = "pdfs_src", "pdfs_dst"
-
-
-class FlowStageError(RuntimeError):
-    """The flow stage failed; the message names the log file to read."""
-
-
-class FlowInputError(ValueError):
-    """A stage input (``mask.npy``, ``flow_input.json``) is missing or wrong; the message names the key."""
 
 
 # --------------------------------------------------------------------------------------------- settings
@@ -327,25 +329,6 @@ def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | N
 # --------------------------------------------------------------------------------------------- geometry
 
 
-def hydraulic_diameter(mask: np.ndarray, z_boundary: str = "walls") -> float:
-    """``4 V_pore / S_wet`` in voxels, counting voxel faces between fluid and solid (and the z walls)."""
-    fluid = ~np.asarray(mask, dtype=bool)
-    n_fluid = int(np.count_nonzero(fluid))
-    if n_fluid == 0:
-        return 0.0
-    faces = 0
-    for axis in (0, 1):
-        faces += int(np.count_nonzero(fluid != np.roll(fluid, 1, axis=axis)))
-    if z_boundary == "periodic":
-        faces += int(np.count_nonzero(fluid != np.roll(fluid, 1, axis=2)))
-    else:
-        faces += int(np.count_nonzero(fluid[:, :, 1:] != fluid[:, :, :-1]))
-        faces += int(np.count_nonzero(fluid[:, :, 0])) + int(np.count_nonzero(fluid[:, :, -1]))
-    if faces == 0:  # fully periodic empty box: no walls at all
-        return float("inf")
-    return 4.0 * n_fluid / faces
-
-
 # --------------------------------------------------------------------------------------------- solver
 
 
@@ -359,20 +342,10 @@ class LBMFlowSolver:
     def __init__(self, mask: np.ndarray, voxel: float, settings: FlowSettings | None = None) -> None:
         t0 = time.perf_counter()
         self.settings = settings = settings or FlowSettings()
-        mask = np.asarray(mask)
-        if mask.ndim != 3:
-            raise ValueError(f"mask must be 3-D (nx, ny, nz), got shape {mask.shape}")
-        self.mask = mask.astype(bool, copy=False)
-        self.voxel = float(voxel)
-        if not self.voxel > 0:
-            raise ValueError(f"voxel must be positive, got {voxel!r}")
-        self.shape: tuple[int, int, int] = tuple(int(s) for s in self.mask.shape)  # type: ignore[assignment]
-        self.n_cells = int(np.prod(self.shape))
-        self.n_fluid = int(self.n_cells - np.count_nonzero(self.mask))
-        if self.n_fluid == 0:
-            raise ValueError("the mask has no fluid voxel")
-        self.porosity = self.n_fluid / self.n_cells
-        self.d_h = hydraulic_diameter(self.mask, settings.z_boundary)
+        geometry = pore_geometry(mask, voxel, settings.z_boundary)
+        self.mask, self.voxel, self.shape = geometry.mask, geometry.voxel, geometry.shape
+        self.n_cells, self.n_fluid, self.porosity = geometry.n_cells, geometry.n_fluid, geometry.porosity
+        self.d_h = geometry.d_h
 
         use_gpu = settings.target == "gpu" or (settings.target == "auto" and gpu_available())
         if settings.target == "gpu" and not gpu_available():
@@ -816,20 +789,12 @@ def save_velocity(path: Path, result: PermeabilityResult, mask: np.ndarray) -> N
     """Write the converged velocity of ``result`` to ``path`` (npz) atomically, for warm starts."""
     if result.velocity is None:
         raise ValueError("the result carries no velocity field")
-    path = Path(path)
-    fd, tmp = _mkstemp_like_open(path)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            drho = result.density_deviation
-            extra = {} if drho is None else {"density_deviation": drho}
-            np.savez_compressed(fh, velocity=result.velocity, solid=np.asarray(mask, dtype=bool), **extra,
-                                force_lattice=result.force_lattice, tau=result.tau, magic=result.magic,
-                                voxel=result.voxel_m, direction=result.direction,
-                                permeability_voxel2=result.permeability_voxel2)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    drho = result.density_deviation
+    extra = {} if drho is None else {"density_deviation": drho}
+    atomic_save_npz_compressed(Path(path), velocity=result.velocity, solid=np.asarray(mask, dtype=bool), **extra,
+                               force_lattice=result.force_lattice, tau=result.tau, magic=result.magic,
+                               voxel=result.voxel_m, direction=result.direction,
+                               permeability_voxel2=result.permeability_voxel2)
 
 
 def load_warm_start(path: str | Path, mask: np.ndarray, settings: FlowSettings,
@@ -895,17 +860,7 @@ def read_flow_input(stage_dir: str | Path) -> dict[str, Any]:
     mapping ``{direction: npz path}``. Relative paths are relative to ``stage_dir``.
     """
     stage_dir = Path(stage_dir)
-    path = stage_dir / INPUT_FILE
-    try:
-        raw = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FlowInputError(f"{path} is missing") from None
-    except json.JSONDecodeError as exc:
-        raise FlowInputError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(raw, dict):
-        raise FlowInputError(f"{path}: expected a JSON object")
-    if "voxel" not in raw:
-        raise FlowInputError(f"{path}: 'voxel' (voxel edge length, m) is required")
+    raw, path = read_input_json(stage_dir)
     try:
         return _parse_flow_input(raw, stage_dir, path)
     except FlowInputError:
@@ -916,20 +871,10 @@ def read_flow_input(stage_dir: str | Path) -> dict[str, Any]:
 
 def _parse_flow_input(raw: dict[str, Any], stage_dir: Path, path: Path) -> dict[str, Any]:
     """The body of :func:`read_flow_input`; ``ValueError`` / ``TypeError`` become :class:`FlowInputError`."""
-    from proppant_wf import units
-
     def si(key: str, dimension: str, default: float | None = None) -> float | None:
-        value = raw.get(key, default)
-        if isinstance(value, str):
-            return units.parse(value, dimension, key)
-        return None if value is None else float(value)
+        return si_value(raw, key, dimension, default)
 
-    directions = raw.get("directions", ["x", "y"])
-    if isinstance(directions, str):
-        directions = [directions]
-    bad = [d for d in directions if d not in DIRECTIONS]
-    if bad or not directions:
-        raise FlowInputError(f"{path}: directions must be a list of 'x', 'y', 'z', got {directions!r}")
+    directions = parse_directions(raw, path)
     known = {"voxel", "directions", "tau", "magic", "tolerance", "check_interval", "max_steps", "dtype",
              "viscosity", "density", "z_boundary", "force", "threads", "target", "warm_start",
              "reynolds_target", "pin_steps"}
@@ -975,48 +920,12 @@ def _parse_flow_input(raw: dict[str, Any], stage_dir: Path, path: Path) -> dict[
     return {"voxel": voxel, "directions": list(directions), "settings": settings, "warm_start": warm_paths}
 
 
-def _mkstemp_like_open(path: Path) -> tuple[int, str]:
-    """A temporary file next to ``path`` with the permissions ``open()`` would give (mkstemp makes 0600)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    return fd, tmp
-
-
-def _write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
-    """Write ``data`` as JSON to ``path`` via a temporary file and ``os.replace``."""
-    fd, tmp = _mkstemp_like_open(path)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2, allow_nan=True)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def run_stage(stage_dir: str | Path) -> dict[str, Any]:
     """Run the flow stage in this process: read the inputs of ``stage_dir``, write its outputs."""
     stage_dir = Path(stage_dir)
     (stage_dir / OUTPUT_FILE).unlink(missing_ok=True)  # a failed rerun must not leave a stale result
     cfg = read_flow_input(stage_dir)
-    mask_path = stage_dir / MASK_FILE
-    if not mask_path.exists():
-        raise FlowInputError(f"{mask_path} is missing")
-    try:
-        mask = np.load(mask_path, allow_pickle=False)
-    except ValueError as exc:
-        raise FlowInputError(f"{mask_path}: not a numpy array file ({exc})") from None
-    if mask.ndim != 3:
-        raise FlowInputError(f"{mask_path}: expected a 3-D mask (nx, ny, nz), got shape {mask.shape}")
-    if mask.dtype != bool:
-        if not np.isin(mask, (0, 1)).all():
-            raise FlowInputError(f"{mask_path}: expected a bool mask (solid=True), got dtype {mask.dtype}")
-        mask = mask.astype(bool)
-    if mask.all():
-        raise FlowInputError(f"{mask_path}: the mask has no fluid voxel")
+    mask = load_mask(stage_dir)
     settings: FlowSettings = cfg["settings"]
     voxel = float(cfg["voxel"])
     t0 = time.perf_counter()
@@ -1067,7 +976,7 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
         "velocity_files": files,
         "directions": {d: r.to_dict() for d, r in results.items()},
     })
-    _write_json_atomic(stage_dir / OUTPUT_FILE, out)
+    write_json_atomic(stage_dir / OUTPUT_FILE, out)
     return out
 
 
@@ -1078,32 +987,13 @@ def run_flow_stage(stage_dir: str | Path, python: str | None = None, threads: in
     Raises :class:`FlowStageError` naming ``STAGE_DIR/flow_lbm.log`` (with its last lines) on failure.
     """
     stage_dir = Path(stage_dir).resolve()
-    log_path = stage_dir / LOG_FILE
     env = dict(os.environ)
     env.setdefault("XDG_CACHE_HOME", str(Path.home() / ".cache" / "proppant_wf"))
     env.setdefault("PYTHONHASHSEED", "0")  # see _reexec_with_fixed_hash_seed
     env.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see main()
     if threads:
         env["OMP_NUM_THREADS"] = str(int(threads))
-    cmd = [python or sys.executable, "-m", "proppant_wf.stages.flow_lbm", str(stage_dir)]
-    try:
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
-    except subprocess.TimeoutExpired as exc:
-        raise FlowStageError(f"flow stage in {stage_dir} timed out after {timeout} s; "
-                             f"see {log_path}") from exc
-    out_path = stage_dir / OUTPUT_FILE
-    if proc.returncode != 0 or not out_path.exists():
-        stderr_tail = "\n".join(proc.stderr.strip().splitlines()[-15:])
-        if proc.stderr.strip():
-            with open(log_path, "a") as fh:
-                fh.write("--- stderr of the flow subprocess ---\n" + proc.stderr)
-        log_tail = ""
-        if log_path.exists():
-            log_tail = "\n".join(log_path.read_text(errors="replace").strip().splitlines()[-10:])
-        why = f"exit status {proc.returncode}" if proc.returncode else f"no {OUTPUT_FILE} written"
-        raise FlowStageError(f"flow stage failed in {stage_dir} ({why}); see {log_path}\n"
-                             f"{log_tail or stderr_tail}")
-    return json.loads(out_path.read_text())
+    return run_subprocess("flow_lbm", stage_dir, LOG_FILE, env, python, timeout)
 
 
 def _reexec_with_fixed_hash_seed() -> None:
@@ -1121,38 +1011,11 @@ def _reexec_with_fixed_hash_seed() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: ``python -m proppant_wf.stages.flow_lbm STAGE_DIR``."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    if len(args) != 1 or args[0] in ("-h", "--help"):
-        print("usage: python -m proppant_wf.stages.flow_lbm STAGE_DIR", file=sys.stderr)
-        return 2
-    stage_dir = Path(args[0])
-    if not stage_dir.is_dir():
-        print(f"flow_lbm: {stage_dir} is not a directory", file=sys.stderr)
-        return 2
     # Two OpenMP regions per step of a few ms each: sleeping instead of spinning at their barriers costs
     # microseconds, and on a machine shared with other jobs it was 1.5x faster (libgomp reads it at load,
     # before the first kernel module is imported).
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    handler = logging.FileHandler(stage_dir / LOG_FILE, mode="a")
-    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
-    root = logging.getLogger("proppant_wf")
-    root.addHandler(handler)
-    root.setLevel(logging.INFO)
-    try:
-        out = run_stage(stage_dir)
-    except FlowInputError as exc:
-        log.error("bad input: %s", exc)
-        print(f"flow_lbm: {exc} (see {stage_dir / LOG_FILE})", file=sys.stderr)
-        return 2
-    except Exception as exc:
-        log.exception("flow stage failed: %s", exc)
-        print(f"flow_lbm: {exc} (see {stage_dir / LOG_FILE})", file=sys.stderr)
-        return 1
-    finally:
-        handler.flush()
-    log.info("wrote %s", stage_dir / OUTPUT_FILE)
-    print(json.dumps({k: out[k] for k in ("kx_m2", "ky_m2", "porosity", "Re", "converged")}))
-    return 0
+    return stage_main("flow_lbm", argv, run_stage, LOG_FILE)
 
 
 if __name__ == "__main__":

@@ -72,6 +72,7 @@ from .flow_stage import (
     FlowStageError,
     load_mask,
     parse_directions,
+    pore_geometry,
     read_input_json,
     run_subprocess,
     si_value,
@@ -306,29 +307,6 @@ def _openfoam_version(log_text: str) -> str:
 # --------------------------------------------------------------------------------------------- geometry
 
 
-def hydraulic_diameter(mask: np.ndarray, z_boundary: str = "walls") -> float:
-    """``4 V_pore / S_wet`` in voxels, counting voxel faces between fluid and solid (and the z walls).
-
-    Same definition as :func:`proppant_wf.stages.flow_lbm.hydraulic_diameter`, so that both backends
-    report the same Reynolds number for the same flow.
-    """
-    fluid = ~np.asarray(mask, dtype=bool)
-    n_fluid = int(np.count_nonzero(fluid))
-    if n_fluid == 0:
-        return 0.0
-    faces = 0
-    for axis in (0, 1):
-        faces += int(np.count_nonzero(fluid != np.roll(fluid, 1, axis=axis)))
-    if z_boundary == "periodic":
-        faces += int(np.count_nonzero(fluid != np.roll(fluid, 1, axis=2)))
-    else:
-        faces += int(np.count_nonzero(fluid[:, :, 1:] != fluid[:, :, :-1]))
-        faces += int(np.count_nonzero(fluid[:, :, 0])) + int(np.count_nonzero(fluid[:, :, -1]))
-    if faces == 0:
-        return float("inf")
-    return 4.0 * n_fluid / faces
-
-
 def flow_cells(mask: np.ndarray, axis: int, periodic_z: bool = False) -> tuple[np.ndarray, int]:
     """Fluid voxels of the connected pore regions that can carry flux along ``axis``.
 
@@ -463,20 +441,10 @@ class OpenFOAMFlowSolver:
     def __init__(self, mask: np.ndarray, voxel: float, settings: OpenFOAMSettings | None = None,
                  work_dir: str | Path | None = None) -> None:
         self.settings = settings = settings or OpenFOAMSettings()
-        mask = np.asarray(mask)
-        if mask.ndim != 3:
-            raise ValueError(f"mask must be 3-D (nx, ny, nz), got shape {mask.shape}")
-        self.mask = mask.astype(bool, copy=False)
-        self.voxel = float(voxel)
-        if not self.voxel > 0:
-            raise ValueError(f"voxel must be positive, got {voxel!r}")
-        self.shape: tuple[int, int, int] = tuple(int(s) for s in self.mask.shape)  # type: ignore[assignment]
-        self.n_voxels = int(np.prod(self.shape))
-        self.n_fluid = int(self.n_voxels - np.count_nonzero(self.mask))
-        if self.n_fluid == 0:
-            raise ValueError("the mask has no fluid voxel")
-        self.porosity = self.n_fluid / self.n_voxels
-        self.d_h = hydraulic_diameter(self.mask, settings.z_boundary)
+        geometry = pore_geometry(mask, voxel, settings.z_boundary)
+        self.mask, self.voxel, self.shape = geometry.mask, geometry.voxel, geometry.shape
+        self.n_voxels, self.n_fluid, self.porosity = geometry.n_cells, geometry.n_fluid, geometry.porosity
+        self.d_h = geometry.d_h
         self.env, self.tools = openfoam_environment()
         self._tmp: tempfile.TemporaryDirectory | None = None
         if work_dir is None:

@@ -10,19 +10,20 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import subprocess
 import sys
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..workspace import atomic_write_text
+
 __all__ = ["FlowInputError", "FlowStageError", "MASK_FILE", "INPUT_FILE", "OUTPUT_FILE", "DIRECTIONS",
-           "read_input_json", "parse_directions", "si_value", "load_mask", "write_json_atomic", "stage_main",
-           "run_subprocess", "tail"]
+           "PoreGeometry", "pore_geometry", "hydraulic_diameter", "read_input_json", "parse_directions",
+           "si_value", "load_mask", "write_json_atomic", "stage_main", "run_subprocess", "tail"]
 
 MASK_FILE = "mask.npy"
 INPUT_FILE = "flow_input.json"
@@ -100,22 +101,60 @@ def load_mask(stage_dir: Path) -> np.ndarray:
     return mask
 
 
+def hydraulic_diameter(mask: np.ndarray, z_boundary: str = "walls") -> float:
+    """``4 V_pore / S_wet`` in voxels, counting voxel faces between fluid and solid (and the z walls); both
+    backends use it, so that they report the same Reynolds number for the same flow."""
+    fluid = ~np.asarray(mask, dtype=bool)
+    n_fluid = int(np.count_nonzero(fluid))
+    if n_fluid == 0:
+        return 0.0
+    faces = 0
+    for axis in (0, 1):
+        faces += int(np.count_nonzero(fluid != np.roll(fluid, 1, axis=axis)))
+    if z_boundary == "periodic":
+        faces += int(np.count_nonzero(fluid != np.roll(fluid, 1, axis=2)))
+    else:
+        faces += int(np.count_nonzero(fluid[:, :, 1:] != fluid[:, :, :-1]))
+        faces += int(np.count_nonzero(fluid[:, :, 0])) + int(np.count_nonzero(fluid[:, :, -1]))
+    if faces == 0:  # fully periodic empty box: no walls at all
+        return float("inf")
+    return 4.0 * n_fluid / faces
+
+
+@dataclass(frozen=True)
+class PoreGeometry:
+    """A checked solid mask (``True`` = solid) and what both solvers derive from it."""
+
+    mask: np.ndarray
+    voxel: float
+    shape: tuple[int, int, int]
+    n_cells: int
+    n_fluid: int
+    porosity: float
+    d_h: float
+    """Hydraulic diameter, voxels (:func:`hydraulic_diameter`)."""
+
+
+def pore_geometry(mask: np.ndarray, voxel: float, z_boundary: str = "walls") -> PoreGeometry:
+    """Check a mask and a voxel size (``ValueError`` naming what is wrong) and derive the pore geometry."""
+    mask = np.asarray(mask)
+    if mask.ndim != 3:
+        raise ValueError(f"mask must be 3-D (nx, ny, nz), got shape {mask.shape}")
+    mask = mask.astype(bool, copy=False)
+    voxel = float(voxel)
+    if not voxel > 0:
+        raise ValueError(f"voxel must be positive, got {voxel!r}")
+    shape = (int(mask.shape[0]), int(mask.shape[1]), int(mask.shape[2]))
+    n_cells = int(np.prod(shape))
+    n_fluid = n_cells - int(np.count_nonzero(mask))
+    if n_fluid == 0:
+        raise ValueError("the mask has no fluid voxel")
+    return PoreGeometry(mask, voxel, shape, n_cells, n_fluid, n_fluid / n_cells, hydraulic_diameter(mask, z_boundary))
+
+
 def write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
-    """Write ``data`` as JSON to ``path`` via a temporary file and ``os.replace``, with the permissions
-    ``open()`` would give (``mkstemp`` makes 0600)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2, allow_nan=True)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``data`` as JSON to ``path`` so that a reader never sees half of it."""
+    atomic_write_text(Path(path), json.dumps(data, indent=2, allow_nan=True) + "\n")
 
 
 def stage_main(prog: str, argv: Sequence[str] | None, run_stage: Callable[[Path], dict[str, Any]],
