@@ -159,6 +159,18 @@ def test_load_warm_start_rescales_resamples_and_zeroes_new_solids(tmp_path) -> N
     assert vel[..., 0].max() == pytest.approx(scale * res.velocity[..., 0].max(), rel=0.05)
 
 
+def test_a_warm_start_on_a_finer_voxel_keeps_the_physical_velocity(tmp_path) -> None:
+    # the same 20-unit channel on 20 voxels and then on 22 (the stage fits the voxel to each pressure's faces)
+    old = np.zeros((4, 4, 20), dtype=bool)
+    res = permeability(old, 1.0, "x", threads=THREADS)
+    flow_lbm.save_velocity(tmp_path / "v.npz", res, old)
+    new = np.zeros((4, 4, 22), dtype=bool)
+    fresh = permeability(new, 20.0 / 22.0, "x", threads=THREADS)
+    vel, _ = load_warm_start(tmp_path / "v.npz", new, FlowSettings(), force=fresh.force_lattice, voxel=20.0 / 22.0)
+    # Poiseuille in lattice units: u_max = F h^2 / (8 nu), h 20 -> 22 voxels at the same F: 1.21 times faster
+    assert vel[..., 0].max() == pytest.approx(fresh.velocity[..., 0].max(), rel=0.01)
+
+
 def test_stage_subprocess_file_contract(tmp_path) -> None:
     stage = tmp_path / "flow"
     stage.mkdir()

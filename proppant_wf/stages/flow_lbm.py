@@ -798,12 +798,15 @@ def save_velocity(path: Path, result: PermeabilityResult, mask: np.ndarray) -> N
 
 
 def load_warm_start(path: str | Path, mask: np.ndarray, settings: FlowSettings,
-                    force: float) -> tuple[np.ndarray, np.ndarray | None]:
-    """Read a saved velocity (and density) and adapt them to a (possibly different) mask and force.
+                    force: float, voxel: float | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Read a saved velocity (and density) and adapt them to a (possibly different) mask, force and voxel.
 
     Stokes flow is linear: the velocity is scaled by ``(F / nu)_new / (F / nu)_old`` and the density
-    deviation (pressure) by ``F_new / F_old``. A grid of a different shape (the plates moved) is resampled
-    linearly; values in voxels that are solid now are zeroed.
+    deviation (pressure) by ``F_new / F_old``. On a voxel of another size (``voxel``, m; the permeability
+    stage fits it to each pressure's faces) the same pore space has the lattice permeability ``k / voxel^2``
+    and lattice lengths ``L / voxel``: the velocity scales by ``(voxel_old / voxel)^2`` and the pressure by
+    ``voxel_old / voxel``. A grid of a different shape (the plates moved) is resampled linearly; values in
+    voxels that are solid now are zeroed.
 
     Returns:
         ``(velocity (nx, ny, nz, 3), density_deviation (nx, ny, nz) or None)``, lattice units.
@@ -815,10 +818,12 @@ def load_warm_start(path: str | Path, mask: np.ndarray, settings: FlowSettings,
             drho = np.asarray(data["density_deviation"], dtype=np.float64)
         f_old = float(data["force_lattice"])
         tau_old = float(data["tau"])
+        voxel_old = float(data["voxel"]) if "voxel" in data else None
     nu_old = (tau_old - 0.5) / 3.0
-    vel *= (force / settings.nu) / (f_old / nu_old) if f_old else 0.0
+    grid = voxel_old / voxel if voxel and voxel_old else 1.0
+    vel *= grid**2 * (force / settings.nu) / (f_old / nu_old) if f_old else 0.0
     if drho is not None:
-        drho *= force / f_old if f_old else 0.0
+        drho *= grid * force / f_old if f_old else 0.0
     shape = tuple(mask.shape)
     solid = np.asarray(mask, dtype=bool)
     vel = np.stack([_resample(vel[..., d], shape) for d in range(3)], axis=-1)
@@ -938,7 +943,7 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
         if wpath is not None:
             if wpath.exists():
                 force = settings.force if settings.force is not None else solver.auto_force()
-                init, init_rho = load_warm_start(wpath, mask, settings, force)
+                init, init_rho = load_warm_start(wpath, mask, settings, force, voxel)
                 log.info("%s: warm start from %s", d, wpath)
             else:
                 log.warning("%s: warm-start file %s not found, starting from rest", d, wpath)
