@@ -65,20 +65,24 @@ def bandwidth(total_bytes: float = 2.9e9, threads: int | None = None, repeats: i
 
 
 def step_profile(solver: flow_lbm.LBMFlowSolver, pairs: int = 5) -> dict[str, float]:
-    """Seconds per step of each part of the LB step (periodic ghost sync, bounce-back, stream-collide
-    kernel), timed one call at a time; the median over ``pairs`` step pairs (robust to other jobs)."""
+    """Seconds per step of each part of the LB step (periodic ghost sync, bounce-back, the odd and the even
+    AA stream-collide kernel), timed one call at a time; the median over ``pairs`` step pairs (robust to
+    other jobs). Sync and bounce-back run once per step, each kernel once per pair."""
     s = solver.settings
     force = solver.auto_force()
-    sequences = solver._build_calls({"omega_e": s.omega_even, "omega_o": s.omega_odd,
-                                     "F_x": force, "F_y": 0.0, "F_z": 0.0})
+    calls = solver._build_calls({"omega_e": s.omega_even, "omega_o": s.omega_odd,
+                                 "F_x": force, "F_y": 0.0, "F_z": 0.0})
     times: dict[str, list[float]] = {}
     for _ in range(pairs):
-        for seq in sequences:
-            for i, (func, kwargs) in enumerate(seq):
-                name = "sync" if i == 0 else "stream-collide" if i == len(seq) - 1 else "bounce-back"
-                t = time.perf_counter()
-                func(**kwargs)
-                times.setdefault(name, []).append(time.perf_counter() - t)
+        kernels = 0
+        for part, func, kwargs in calls:
+            name = part
+            if part == "stream-collide":
+                name = "stream-collide odd" if kernels == 0 else "stream-collide even"
+                kernels += 1
+            t = time.perf_counter()
+            func(**kwargs)
+            times.setdefault(name, []).append(time.perf_counter() - t)
     return {name: float(np.median(v)) for name, v in times.items()}
 
 

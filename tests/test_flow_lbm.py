@@ -145,6 +145,21 @@ def test_equilibrium_initialisation_is_steady() -> None:
     np.testing.assert_allclose(solver.velocity_field((0.0, 0.0, 0.0)), u, atol=1e-9)
 
 
+def test_force_accelerates_a_periodic_box_at_the_physical_rate() -> None:
+    """In-place AA layout and Guo velocity: from rest (post-collision momentum 0, so u = -F/2 at t = 0) a
+    force-driven periodic box has u = (t - 1/2) F after t steps, read after the even step of each pair."""
+    solver = LBMFlowSolver(np.zeros((6, 5, 4), dtype=bool), 1.0,
+                           FlowSettings(threads=THREADS, z_boundary="periodic"))
+    force = (1e-4, -2e-4, 3e-4)
+    solver.set_equilibrium(None)
+    calls = solver._build_calls({"omega_e": 1 / 1.5, "omega_o": solver.settings.omega_odd,
+                                 "F_x": force[0], "F_y": force[1], "F_z": force[2]})
+    for t in (2, 6):
+        solver._advance(calls, 2 if t == 2 else 4)
+        np.testing.assert_allclose(solver.velocity_field(force), np.broadcast_to(
+            (t - 0.5) * np.array(force), (6, 5, 4, 3)), rtol=1e-5)
+
+
 def test_load_warm_start_rescales_resamples_and_zeroes_new_solids(tmp_path) -> None:
     old = np.zeros((4, 4, 10), dtype=bool)
     res = permeability(old, 1.0, "x", threads=THREADS, max_steps=200, check_interval=100)

@@ -15,8 +15,11 @@ Physics and conventions (paper "LB Method", Eqs. 6-7):
 * Darcy (Eq. 7): ``v = <u>`` averaged over the WHOLE grid (solid voxels count with zero velocity), and
   ``k = mu <u> / F`` in lattice units (``rho = 1``), times ``voxel**2`` for m^2. The permeability therefore
   refers to the full grid height ``nz * voxel``; conductivity is ``k * nz * voxel``.
-* With Guo forcing the PDFs stored after a step are post-collision; their first moment exceeds the physical
-  velocity by ``F/2`` (lbmpy's own getter adds another ``F/2``): the velocity used here is ``j - F/2``.
+* One PDF array, lbmpy's in-place AA streaming (even/odd kernels, AA-aware bounce-back and periodic sync).
+  Velocity, density, convergence checks and warm-start initialisation only touch the PDFs after an even
+  step (the end of every step pair), when each cell holds its own post-collision PDFs (in the slots of the
+  opposite directions). With Guo forcing their first moment exceeds the physical velocity by ``F/2``
+  (lbmpy's own getter adds another ``F/2``): the velocity used here is ``j - F/2``.
 
 File contract of ``python -m proppant_wf.stages.flow_lbm STAGE_DIR``:
 
@@ -85,7 +88,7 @@ __all__ = [
 log = logging.getLogger("proppant_wf.flow_lbm")
 
 LOG_FILE = "flow_lbm.log"
-_SRC, _DST = "pdfs_src", "pdfs_dst"
+_PDFS = "pdfs"
 
 
 # --------------------------------------------------------------------------------------------- settings
@@ -142,7 +145,7 @@ class FlowSettings:
             raise ValueError("check_interval and max_steps must be at least 2")
         if self.tolerance <= 0:
             raise ValueError("tolerance must be positive")
-        self.check_interval += self.check_interval % 2  # the two-step ping-pong loop runs in pairs
+        self.check_interval += self.check_interval % 2  # the AA loop runs in even/odd step pairs
 
     @property
     def nu(self) -> float:
@@ -284,10 +287,18 @@ def _import_lbmpy() -> None:
 _KERNEL_CACHE: dict[tuple, Any] = {}
 
 
-def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | None) -> Any:
-    """D3Q19 TRT + Guo stream-collide kernel with symbolic ``omega_e, omega_o, F_x, F_y, F_z``.
+def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | None) -> tuple[Any, Any]:
+    """D3Q19 TRT + Guo stream-collide kernels of lbmpy's in-place AA pattern, ``(even, odd)``, with symbolic
+    ``omega_e, omega_o, F_x, F_y, F_z`` on one PDF array.
 
-    Fields are generic-sized, so one compiled kernel (cached in memory and on disk) serves every grid.
+    AA (Bailey et al. 2009) keeps one array: the even step reads a cell's own 19 PDFs and writes the
+    post-collision ``f*_i`` to the cell's slot of the opposite direction ``inv(i)``; the odd step pulls
+    ``f_i(x)`` from slot ``inv(i)`` of ``x - c_i`` and pushes ``f*_i`` to slot ``i`` of ``x + c_i``. Each cell
+    reads and writes the same 19 locations, so the sweeps are race-free and every written cache line was
+    just read (no write-allocate traffic, 2/3 of the two-array kernel's). After an even step the PDFs of
+    every cell are its post-collision ones, local, in swapped slots: :meth:`LBMFlowSolver._pdfs` says
+    where. The field is generic-sized, so one compiled pair (cached in memory and on disk) serves
+    every grid.
     """
     key = (dtype, target_name, threads, vector)
     if key in _KERNEL_CACHE:
@@ -295,35 +306,34 @@ def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | N
     _import_lbmpy()
     import sympy as sp
     from lbmpy import ForceModel, LBMConfig, LBMOptimisation, LBStencil, Method, Stencil, create_lb_function
+    from lbmpy.advanced_streaming import Timestep
     from pystencils import CreateKernelConfig, Field, Target
 
     omega_e, omega_o = sp.symbols("omega_e omega_o")
     force = sp.symbols("F_x F_y F_z")
-    lbm_config = LBMConfig(stencil=LBStencil(Stencil.D3Q19), method=Method.TRT,
-                           relaxation_rates=[omega_e, omega_o], force_model=ForceModel.GUO, force=force,
-                           compressible=False, zero_centered=True, field_name=_SRC,
-                           temporary_field_name=_DST)
-    # Two generic fields with their own shape symbols (not lbmpy's default dst = src renamed, which share
-    # them): pystencils then emits the same wrapper code in every process (with a fixed PYTHONHASHSEED) and
-    # its on-disk kernel cache hits.
-    src, dst = (Field.create_generic(name, 3, index_shape=(19,), layout="fzyx", dtype=dtype)
-                for name in (_SRC, _DST))
-    lbm_opt = LBMOptimisation(symbolic_field=src, symbolic_temporary_field=dst)
-    if target_name == "gpu":
-        config = CreateKernelConfig(target=Target.CUDA, default_dtype=dtype)
-    else:
-        config = CreateKernelConfig(target=getattr(Target, vector) if vector else Target.GenericCPU,
-                                    default_dtype=dtype)
-        if threads > 1:
-            config.cpu.openmp.enable = True
-            config.cpu.openmp.num_threads = threads
-        if vector:
-            config.cpu.vectorize.enable = True
-            # fzyx layout: x is the unit-stride axis of every PDF array the data handling allocates
-            config.cpu.vectorize.assume_inner_stride_one = True
-    kernel = create_lb_function(lbm_config=lbm_config, lbm_optimisation=lbm_opt, config=config)
-    _KERNEL_CACHE[key] = kernel
-    return kernel
+    pdfs = Field.create_generic(_PDFS, 3, index_shape=(19,), layout="fzyx", dtype=dtype)
+    kernels = []
+    for timestep in (Timestep.EVEN, Timestep.ODD):
+        lbm_config = LBMConfig(stencil=LBStencil(Stencil.D3Q19), method=Method.TRT,
+                               relaxation_rates=[omega_e, omega_o], force_model=ForceModel.GUO, force=force,
+                               compressible=False, zero_centered=True, field_name=_PDFS,
+                               streaming_pattern="aa", timestep=timestep)
+        lbm_opt = LBMOptimisation(symbolic_field=pdfs)
+        if target_name == "gpu":
+            config = CreateKernelConfig(target=Target.CUDA, default_dtype=dtype)
+        else:
+            config = CreateKernelConfig(target=getattr(Target, vector) if vector else Target.GenericCPU,
+                                        default_dtype=dtype)
+            if threads > 1:
+                config.cpu.openmp.enable = True
+                config.cpu.openmp.num_threads = threads
+            if vector:
+                config.cpu.vectorize.enable = True
+                # fzyx layout: x is the unit-stride axis of every PDF array the data handling allocates
+                config.cpu.vectorize.assume_inner_stride_one = True
+        kernels.append(create_lb_function(lbm_config=lbm_config, lbm_optimisation=lbm_opt, config=config))
+    _KERNEL_CACHE[key] = (kernels[0], kernels[1])
+    return _KERNEL_CACHE[key]
 
 
 # --------------------------------------------------------------------------------------------- geometry
@@ -371,21 +381,20 @@ class LBMFlowSolver:
             warnings.simplefilter("ignore", FutureWarning)
             warnings.simplefilter("ignore", UserWarning)
             warnings.simplefilter("ignore", DeprecationWarning)
-            self.kernel = _build_lb_kernel(settings.dtype, self.target_name, self.threads, self.vector)
-            self.method = self.kernel.method
+            self.kernels = _build_lb_kernel(settings.dtype, self.target_name, self.threads, self.vector)
+            self.method = self.kernels[0].method
             periodic_z = settings.z_boundary == "periodic"
             dh = ps.create_data_handling(self.shape, periodicity=(True, True, periodic_z),
                                          default_ghost_layers=1, default_target=self._ps_target)
             align = 64 if self.vector else False
             q = self.method.stencil.Q
-            dh.add_array(_SRC, values_per_cell=q, dtype=settings.dtype, layout="fzyx", alignment=align,
+            dh.add_array(_PDFS, values_per_cell=q, dtype=settings.dtype, layout="fzyx", alignment=align,
                          cpu=True, gpu=use_gpu)
-            dh.add_array(_DST, values_per_cell=q, dtype=settings.dtype, layout="fzyx", alignment=align,
-                         cpu=not use_gpu, gpu=use_gpu)
             self.dh = dh
-            # A boundary handler of our own with OpenMP on: LatticeBoltzmannStep never threads it.
+            # A boundary handler of our own with OpenMP on: LatticeBoltzmannStep never threads it. For AA it
+            # holds an even and an odd kernel per boundary (which slots the bounce-back reads and writes).
             self.boundary = LatticeBoltzmannBoundaryHandling(
-                self.method, dh, _SRC, name="noslip", target=self._ps_target,
+                self.method, dh, _PDFS, name="noslip", streaming_pattern="aa", target=self._ps_target,
                 openmp=(self.threads if self.threads > 1 else False), default_dtype=settings.dtype)
             # Flags for the whole array including ghost layers: solids wrap around periodically in x, y
             # (and z when periodic); with plates the z ghost layers are solid.
@@ -408,75 +417,67 @@ class LBMFlowSolver:
             self.boundary.set_boundary(NoSlip(), mask_callback=solid_at)
             self.boundary.prepare()
         self.stencil = np.array(self.method.stencil, dtype=np.int64)
-        if use_gpu:
-            self._sync_src = dh.synchronization_function([_SRC], "D3Q19", self._ps_target)
-            self._sync_dst = dh.synchronization_function([_DST], "D3Q19", self._ps_target)
-        else:
-            self._sync_src = self._restricted_sync(_SRC)
-            self._sync_dst = self._restricted_sync(_DST)
+        # slot of direction i's post-collision PDF in a cell after an even AA step: that of -c_i
+        self._slot = [self.method.stencil.inverse_index(tuple(int(v) for v in c)) for c in self.stencil]
+        from lbmpy.advanced_streaming import Timestep
+
+        self._syncs = {t: self._periodic_sync(t) for t in (Timestep.EVEN, Timestep.ODD)}
         self._solid_dev = self.xp.asarray(self.mask)
         self.setup_s = time.perf_counter() - t0
         log.info("LB setup %s on %s: %d threads, vector %s, dtype %s, porosity %.4f, d_h %.2f voxels, %.1f s",
                  self.shape, self.target_name, self.threads, self.vector, settings.dtype, self.porosity,
                  self.d_h, self.setup_s)
 
-    def _restricted_sync(self, name: str) -> Any:
-        """Periodic ghost-layer copy of only the PDFs that the pull-streaming kernel reads there.
+    def _periodic_sync(self, timestep: Any) -> Any:
+        """Periodic ghost-layer copy after an AA step of parity ``timestep`` (lbmpy's communication slices).
 
-        pystencils' CPU sync copies all 19 values of every ghost cell (its ``stencil_restricted`` is ignored
-        on CPU); a ghost cell at offset ``o`` is only read along directions ``c`` with ``c_d = -o_d`` for
-        every ``o_d != 0``, i.e. 5 of 19 on a face and 1 on an edge, which cuts the copy ~4x.
+        After an even step it copies the inner boundary layers' PDFs that the odd step pulls from the
+        opposite ghost layer; after an odd step the PDFs the odd step pushed into a ghost layer back into the
+        inner cells on the other side. Only the directions that cross each face (5 of 19) or edge (1) are
+        copied. Plain slice assignment: numpy on CPU, cupy on GPU.
         """
         import itertools
 
+        from lbmpy.advanced_streaming import get_communication_slices
+
         periodic = (True, True, self.settings.z_boundary == "periodic")
-        copies: list[tuple[tuple, tuple]] = []
-        for o in itertools.product((-1, 0, 1), repeat=3):
-            if not any(o) or any(od and not per for od, per in zip(o, periodic, strict=True)):
-                continue
-            dst, src = [], []
-            for od, n in zip(o, self.shape, strict=True):
-                if od < 0:
-                    dst.append(0)
-                    src.append(n)
-                elif od > 0:
-                    dst.append(n + 1)
-                    src.append(1)
-                else:
-                    dst.append(slice(1, n + 1))
-                    src.append(slice(1, n + 1))
-            for i, c in enumerate(self.stencil):
-                if all(c[d] == -o[d] for d in range(3) if o[d]):
-                    copies.append(((*dst, i), (*src, i)))
-        arrays = self.dh.cpu_arrays
+        comm = [o for o in itertools.product((-1, 0, 1), repeat=3)
+                if any(o) and not any(od and not per for od, per in zip(o, periodic, strict=True))]
+        slices = get_communication_slices(self.method.stencil, comm_stencil=comm, streaming_pattern="aa",
+                                          prev_timestep=timestep, ghost_layers=1)
+        copies = [(src, dst) for pairs in slices.values() for src, dst in pairs]
+        arrays = self.dh.gpu_arrays if self.target_name == "gpu" else self.dh.cpu_arrays
 
         def sync() -> None:
-            arr = arrays[name]
-            for dst_idx, src_idx in copies:
-                arr[dst_idx] = arr[src_idx]
+            arr = arrays[_PDFS]
+            for src, dst in copies:
+                arr[dst] = arr[src]
 
         return sync
 
     # -- arrays -----------------------------------------------------------------------------------------
 
     def _pdfs(self) -> Any:
-        """The PDF array holding the latest post-collision state (after an even number of steps)."""
+        """The PDF array, with ghost layers. After an even number of AA steps (the only time it is read or
+        set here) cell ``x`` holds its own post-collision PDFs, that of direction ``i`` in slot
+        ``self._slot[i]`` (the opposite direction's): ``f[..., self._slot[i]]``."""
         arrays = self.dh.gpu_arrays if self.target_name == "gpu" else self.dh.cpu_arrays
-        return arrays[_SRC]
+        return arrays[_PDFS]
 
     def _inner(self, arr: Any) -> Any:
         return arr[1:-1, 1:-1, 1:-1, :]
 
     def _momentum(self, component: int) -> Any:
-        """First moment ``sum_i c_i f_i`` along one axis in every inner cell (float64)."""
+        """First moment ``sum_i c_i f*_i`` of the post-collision PDFs along one axis in every inner cell
+        (float64), after an even number of steps."""
         xp = self.xp
         f = self._inner(self._pdfs())
         j = xp.zeros(self.shape, dtype=np.float64)
         for i, c in enumerate(self.stencil[:, component]):
             if c > 0:
-                j += f[..., i]
+                j += f[..., self._slot[i]]
             elif c < 0:
-                j -= f[..., i]
+                j -= f[..., self._slot[i]]
         return j
 
     def _mean_velocity(self, component: int, force: float) -> float:
@@ -514,7 +515,8 @@ class LBMFlowSolver:
         previous solution (``density_deviation``, default 0) avoids the slow pressure transient a uniform
         density starts. With ``nonequilibrium`` the viscous-stress part of the PDFs is added from the strain
         rate (Chapman-Enskog, ``f_neq = -3 tau w_i Q_i : grad u``, one-sided towards walls that sit half a
-        voxel away). The stored PDFs are post-collision, whose momentum is ``u + F/2``. Solid cells get zero.
+        voxel away). The stored PDFs are post-collision, whose momentum is ``u + F/2``, in the layout after an
+        even AA step (see :meth:`_pdfs`). Solid cells get zero.
         """
         xp = self.xp
         arr = self._pdfs()
@@ -535,7 +537,7 @@ class LBMFlowSolver:
         f = self._inner(arr)
         j = [u[..., d] + 0.5 * force[d] * fl if force[d] else u[..., d] for d in range(3)]
         for i, term in enumerate(self._equilibrium_terms()):
-            f[..., i] = term(drho, *j)
+            f[..., self._slot[i]] = term(drho, *j)
         del j
         if nonequilibrium:
             self._add_nonequilibrium(f, u)
@@ -575,15 +577,15 @@ class LBMFlowSolver:
                 for i, c in enumerate(self.stencil):
                     q = c[alpha] * c[beta] - (1.0 / 3.0 if alpha == beta else 0.0)
                     if q:
-                        f[..., i] += (coeff * weights[i] * q) * grad
+                        f[..., self._slot[i]] += (coeff * weights[i] * q) * grad
 
-    def _pin_velocity(self, sequences: list[list[tuple[Any, dict]]], target: Any, pairs: int) -> None:
+    def _pin_velocity(self, calls: list[tuple[str, Any, dict]], target: Any, pairs: int) -> None:
         """Mei et al. (2006)-style consistent initialisation: step while resetting the momentum of fluid
         cells to ``target`` after each step pair, so pressure and stresses adapt to the given velocity
         without the slow mean-flow mode being excited. ``target`` is the post-collision momentum."""
         weights = [3.0 * float(w) for w in self.method.weights]
         for _ in range(pairs):
-            self._advance(sequences, 2)
+            self._advance(calls, 2)
             f = self._inner(self._pdfs())
             dj = [target[..., d] - self._momentum(d) for d in range(3)]
             for d in range(3):
@@ -591,7 +593,7 @@ class LBMFlowSolver:
             # f_i += 3 w_i c_i . dj changes the first moment by dj and leaves density and stresses alone
             for i, c in enumerate(self.stencil):
                 if c.any():
-                    f[..., i] += weights[i] * (c[0] * dj[0] + c[1] * dj[1] + c[2] * dj[2])
+                    f[..., self._slot[i]] += weights[i] * (c[0] * dj[0] + c[1] * dj[1] + c[2] * dj[2])
 
     def _equilibrium_terms(self) -> list[Any]:
         """lbmpy's own (zero-centred, incompressible) equilibrium per direction as numpy callables
@@ -605,32 +607,41 @@ class LBMFlowSolver:
 
     # -- time stepping ----------------------------------------------------------------------------------
 
-    def _build_calls(self, params: dict[str, float]) -> list[list[tuple[Any, dict]]]:
-        """Two fixed step sequences (src->dst, dst->src) with bound arrays, like pystencils' TimeLoop."""
+    def _build_calls(self, params: dict[str, float]) -> list[tuple[str, Any, dict]]:
+        """The calls of one AA step pair with bound arrays, as ``(part, function, kwargs)``, part one of
+        ``"sync"``, ``"bounce-back"``, ``"stream-collide"``.
+
+        A pair starts and ends in the layout after an even step (local post-collision PDFs, see
+        :meth:`_pdfs`): periodic sync and bounce-back for the odd step's reads, the odd step, sync and
+        bounce-back for the even step's reads, the even step.
+        """
+        from lbmpy.advanced_streaming import Timestep
+        from pystencils.boundaries import BoundaryHandling
 
         class _Collect:
             def __init__(self) -> None:
-                self.calls: list[tuple[Any, dict]] = []
+                self.calls: list[tuple[str, Any, dict]] = []
 
             def add_call(self, func: Any, kwargs: dict) -> None:
-                self.calls.append((func, kwargs))
+                self.calls.append(("bounce-back", func, kwargs))
 
-        gpu = self.target_name == "gpu"
-        sequences = []
-        for t in range(2):
-            col = _Collect()
-            col.add_call(self._sync_src if t == 0 else self._sync_dst, {})
-            self.boundary.add_fixed_steps(col)
-            col.add_call(self.kernel, self.dh.get_kernel_kwargs(self.kernel, **params)[0])
-            sequences.append(col.calls)
-            self.dh.swap(_SRC, _DST, gpu)
-        return sequences
+        col = _Collect()
+        for prev, kernel in ((Timestep.EVEN, self.kernels[1]), (Timestep.ODD, self.kernels[0])):
+            col.calls.append(("sync", self._syncs[prev], {}))
+            # lbmpy's in-place boundary handling refuses fixed call lists; its __call__ picks the kernel of
+            # the previous step's parity through prev_timestep, which is set the same way here
+            self.boundary._prev_timestep = prev
+            try:
+                BoundaryHandling.add_fixed_steps(self.boundary, col)
+            finally:
+                self.boundary._prev_timestep = None
+            col.calls.append(("stream-collide", kernel, self.dh.get_kernel_kwargs(kernel, **params)[0]))
+        return col.calls
 
-    def _advance(self, sequences: list[list[tuple[Any, dict]]], steps: int) -> None:
+    def _advance(self, calls: list[tuple[str, Any, dict]], steps: int) -> None:
         for _ in range(steps // 2):
-            for seq in sequences:
-                for func, kwargs in seq:
-                    func(**kwargs)
+            for _part, func, kwargs in calls:
+                func(**kwargs)
 
     def _sync_device(self) -> None:
         if self.target_name == "gpu":
@@ -668,7 +679,7 @@ class LBMFlowSolver:
         params = {"omega_e": s.omega_even, "omega_o": s.omega_odd,
                   "F_x": fvec[0], "F_y": fvec[1], "F_z": fvec[2]}
         self.set_equilibrium(initial_velocity, fvec, initial_density)
-        sequences = self._build_calls(params)
+        calls = self._build_calls(params)
         steps = 0
         t_pin = time.perf_counter()
         if initial_velocity is not None and s.pin_steps > 0:
@@ -676,7 +687,7 @@ class LBMFlowSolver:
             target[self._solid_dev] = 0.0
             target[..., axis] += 0.5 * force * (~self._solid_dev)
             pairs = (s.pin_steps + 1) // 2
-            self._pin_velocity(sequences, target, pairs)
+            self._pin_velocity(calls, target, pairs)
             steps = 2 * pairs
             del target
         self._sync_device()
@@ -694,7 +705,7 @@ class LBMFlowSolver:
             n = min(s.check_interval, s.max_steps - steps)
             n += n % 2
             t0 = time.perf_counter()
-            self._advance(sequences, n)
+            self._advance(calls, n)
             self._sync_device()
             t_loop += time.perf_counter() - t0
             steps += n
@@ -1006,8 +1017,8 @@ def _reexec_with_fixed_hash_seed() -> None:
 
     pystencils 2.0 emits its kernel wrappers in set-iteration order (of fields, which hash by name): with
     Python's random per-process string-hash seed the code, and so the key of pystencils' on-disk kernel
-    cache, changes from process to process and every run recompiles (~5 s). A fixed seed, with the separate
-    src/dst fields of :func:`_build_lb_kernel`, makes the code and the cache hits reproducible.
+    cache, changes from process to process and every run recompiles (~5 s). A fixed seed, with the generic
+    PDF field of its own in :func:`_build_lb_kernel`, makes the code and the cache hits reproducible.
     """
     if os.environ.get("PYTHONHASHSEED") is None:
         env = dict(os.environ, PYTHONHASHSEED="0")
