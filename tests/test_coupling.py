@@ -21,6 +21,9 @@ from proppant_wf.pack import Pack
 from proppant_wf.stages import coupling, dem, metrics
 from tests.conftest import small_case
 
+# the coupling's tests need no permeability stage (tests/test_run.py runs the whole chain)
+NO_FLOW = {"enabled": False}
+
 # 4 zeta(1/2) beta(1/2): the regularised lattice sum of 1/|n| over the square lattice (Epstein zeta Z(1/2))
 SQUARE_LATTICE_SUM = -3.900264920001956
 
@@ -217,7 +220,7 @@ def test_square_array_between_elastic_plates_matches_the_analytic_reference(tmp_
 def test_coupling_converges_and_keeps_its_history(tmp_path, needs_liggghts):
     """(c) On a small monolayer (E = 1 GPa): the last two iterations' widths differ by less than the
     tolerance, the history is complete, and an unchanged rerun recomputes nothing."""
-    case = small_case(rock="sandstone_21d", closure_pressures=["13.8 MPa"])
+    case = small_case(rock="sandstone_21d", closure_pressures=["13.8 MPa"], flow=NO_FLOW)
     result = pipeline.run(case, tmp_path / "run", pipeline.Progress(quiet=True))
     for record in (result.seating, result.steps[0]):
         hist = coupling.load_history(record)
@@ -249,7 +252,8 @@ def test_coupling_converges_and_keeps_its_history(tmp_path, needs_liggghts):
 @pytest.mark.solver
 def test_a_killed_coupling_resumes_at_its_iteration(tmp_path, needs_liggghts):
     """The iterations are cached stages of their own: losing the per-pressure stage loses no solve."""
-    case = small_case(rock="sandstone_21d", closure_pressures=["13.8 MPa"], coupling={"max_iterations": 3})
+    case = small_case(rock="sandstone_21d", closure_pressures=["13.8 MPa"], coupling={"max_iterations": 3},
+                      flow=NO_FLOW)
     first = pipeline.run(case, tmp_path, pipeline.Progress(quiet=True))
     shutil.rmtree(first.steps[0].directory)  # as if killed before the pressure's stage was done
     messages: list[str] = []
@@ -271,7 +275,7 @@ def test_embedment_grows_with_pressure_and_falls_with_rock_modulus(tmp_path, nee
     depths = {}
     for e in (0.5e9, 1e9, 5e9, 20e9):
         case = small_case(rock={"preset": "sandstone_2h", "youngs_modulus": f"{e / 1e9} GPa"},
-                          closure_pressures=["13.8 MPa", "41.4 MPa"])
+                          closure_pressures=["13.8 MPa", "41.4 MPa"], flow=NO_FLOW)
         result = pipeline.run(case, tmp_path / f"e{e / 1e9:g}", pipeline.Progress(quiet=True))
         table = results.rows(result)
         depths[e] = [row["embedment_depth_mm"] for row in table]

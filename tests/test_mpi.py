@@ -12,7 +12,7 @@ def test_two_ranks_match_serial(tmp_path):
     widths = {}
     for ranks in (1, 2):
         case = small_case(plates={"length_x": "4 mm", "length_y": "4 mm"}, dem={"mpi_ranks": ranks},
-                          closure_pressures=["6.9 MPa", "41.4 MPa"])
+                          closure_pressures=["6.9 MPa", "41.4 MPa"], flow={"enabled": False})
         result = pipeline.run(case, tmp_path / f"r{ranks}", pipeline.Progress(quiet=True))
         assert all(r.info["held"] for r in result.steps)
         widths[ranks] = [r.info["width"] for r in result.steps]
