@@ -56,6 +56,7 @@ from ..workspace import atomic_save_npz_compressed  # noqa: E402
 from .flow_stage import (  # noqa: E402
     DIRECTIONS,
     OUTPUT_FILE,
+    DirectionResult,
     FlowInputError,
     FlowStageError,
     hydraulic_diameter,
@@ -163,43 +164,15 @@ class FlowSettings:
 
 
 @dataclass
-class PermeabilityResult:
+class PermeabilityResult(DirectionResult):
     """Permeability along one direction, with the diagnostics of the run."""
 
-    direction: str
-    permeability_m2: float
-    permeability_voxel2: float
-    porosity: float
-    reynolds: float
-    """Pore Reynolds number ``U_pore d_h / nu`` (``U_pore = <u> / porosity``, ``d_h = 4 V_pore / S_wet``)."""
-    reynolds_k: float
-    """Permeability Reynolds number ``<u> sqrt(k) / nu``."""
     mach: float
     """Largest local velocity over the lattice speed of sound."""
-    steps: int
-    converged: bool
-    relative_change: float
-    """Relative change of the mean velocity over the last check interval."""
-    wall_s: float
-    """Seconds spent time stepping, warm-start initialisation included (setup and compilation excluded)."""
-    setup_s: float
-    mlups: float
-    """Million lattice-cell updates per second over all ``nx*ny*nz`` cells (free time stepping)."""
-    force_lattice: float
-    mean_velocity_lattice: float
-    hydraulic_diameter_voxel: float
     tau: float
     magic: float
     dtype: str
     target: str
-    threads: int
-    voxel_m: float
-    shape: tuple[int, int, int]
-    z_boundary: str
-    warm_start: bool
-    pressure_gradient_pa_per_m: float
-    """The mean pressure gradient the body force stands for, in SI with ``viscosity`` and ``density``."""
-    mean_velocity_m_per_s: float
     velocity: np.ndarray | None = field(default=None, repr=False)
     """Converged velocity ``(nx, ny, nz, 3)`` float32, lattice units, zero in solids (for warm starts)."""
     density_deviation: np.ndarray | None = field(default=None, repr=False)

@@ -68,6 +68,7 @@ import numpy as np
 from .flow_stage import (
     DIRECTIONS,
     OUTPUT_FILE,
+    DirectionResult,
     FlowInputError,
     FlowStageError,
     load_mask,
@@ -180,51 +181,18 @@ class OpenFOAMSettings:
 
 
 @dataclass
-class PermeabilityResult:
-    """Permeability along one direction, with the diagnostics of the run (same core fields as LB's)."""
+class PermeabilityResult(DirectionResult):
+    """Permeability along one direction by simpleFoam: the shared fields and the SIMPLE diagnostics."""
 
-    direction: str
-    permeability_m2: float
-    permeability_voxel2: float
-    porosity: float
-    reynolds: float
-    """Pore Reynolds number ``U_pore d_h / nu`` (``U_pore = <u> / porosity``, ``d_h = 4 V_pore / S_wet``)."""
-    reynolds_k: float
-    """Permeability Reynolds number ``<u> sqrt(k) / nu``."""
-    steps: int
-    """SIMPLE iterations."""
-    converged: bool
-    relative_change: float
-    """Relative change of the flux in the iteration where the stop criterion was met."""
     remaining_change: float
     """Estimated relative change of the flux still to come at that point (compared with ``tolerance``)."""
-    wall_s: float
-    """Seconds of the simpleFoam run (decomposition included, meshing excluded)."""
-    setup_s: float
-    """Seconds of meshing (blockMesh, subsetMesh; zero when the mesh was reused)."""
-    mlups: float
-    """Million fluid-cell SIMPLE iterations per second (``n_cells * steps / wall_s / 1e6``)."""
-    force_lattice: float
-    """Body force per unit mass, voxel units (``nu = 1``)."""
-    mean_velocity_lattice: float
-    """Darcy velocity (flux / whole cross-section), voxel units."""
     mean_velocity_cells: float
     """The same from the cell velocities: ``sum(U V) / (nx ny nz)`` (differs at the solver tolerance)."""
-    hydraulic_diameter_voxel: float
     processes: int
-    threads: int
-    """Same as ``processes`` (the LB result's name)."""
     n_cells: int
     """Cells of the simpleFoam mesh (fluid voxels that can carry flux)."""
     n_fluid: int
     """Fluid voxels of the mask."""
-    voxel_m: float
-    shape: tuple[int, int, int]
-    z_boundary: str
-    warm_start: bool
-    pressure_gradient_pa_per_m: float
-    """The mean pressure gradient the body force stands for, in SI with ``viscosity`` and ``density``."""
-    mean_velocity_m_per_s: float
     case_dir: str
     openfoam_version: str
 

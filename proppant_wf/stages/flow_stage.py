@@ -22,8 +22,8 @@ import numpy as np
 from ..workspace import atomic_write_text
 
 __all__ = ["FlowInputError", "FlowStageError", "MASK_FILE", "INPUT_FILE", "OUTPUT_FILE", "DIRECTIONS",
-           "PoreGeometry", "pore_geometry", "hydraulic_diameter", "read_input_json", "parse_directions",
-           "si_value", "load_mask", "write_json_atomic", "stage_main", "run_subprocess", "tail"]
+           "DirectionResult", "PoreGeometry", "pore_geometry", "hydraulic_diameter", "read_input_json",
+           "parse_directions", "si_value", "load_mask", "write_json_atomic", "stage_main", "run_subprocess", "tail"]
 
 MASK_FILE = "mask.npy"
 INPUT_FILE = "flow_input.json"
@@ -150,6 +150,46 @@ def pore_geometry(mask: np.ndarray, voxel: float, z_boundary: str = "walls") -> 
     if n_fluid == 0:
         raise ValueError("the mask has no fluid voxel")
     return PoreGeometry(mask, voxel, shape, n_cells, n_fluid, n_fluid / n_cells, hydraulic_diameter(mask, z_boundary))
+
+
+@dataclass
+class DirectionResult:
+    """What both backends report for the permeability along one direction (each adds its own fields)."""
+
+    direction: str
+    permeability_m2: float
+    permeability_voxel2: float
+    porosity: float
+    reynolds: float
+    """Pore Reynolds number ``U_pore d_h / nu`` (``U_pore = <u> / porosity``, ``d_h = 4 V_pore / S_wet``)."""
+    reynolds_k: float
+    """Permeability Reynolds number ``<u> sqrt(k) / nu``."""
+    steps: int
+    """LB time steps, or SIMPLE iterations."""
+    converged: bool
+    relative_change: float
+    """Relative change of the mean velocity (LB, over the last check interval) or of the flux (SIMPLE, in the
+    iteration where the stop criterion was met)."""
+    wall_s: float
+    """Seconds of the solve (LB: time stepping with the warm-start set-up; OpenFOAM: simpleFoam with the
+    decomposition); set-up and meshing are in ``setup_s``."""
+    setup_s: float
+    mlups: float
+    """Million cell updates (LB: all cells; OpenFOAM: mesh cells, SIMPLE iterations) per second."""
+    force_lattice: float
+    """Body force per fluid volume (LB) or unit mass (OpenFOAM, ``nu = 1``), voxel units."""
+    mean_velocity_lattice: float
+    """Darcy velocity over the whole grid, voxel units."""
+    hydraulic_diameter_voxel: float
+    threads: int
+    """LB OpenMP threads, OpenFOAM MPI processes."""
+    voxel_m: float
+    shape: tuple[int, int, int]
+    z_boundary: str
+    warm_start: bool
+    pressure_gradient_pa_per_m: float
+    """The mean pressure gradient the body force stands for, in SI with the viscosity and density."""
+    mean_velocity_m_per_s: float
 
 
 def write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
