@@ -40,13 +40,7 @@ def bandwidth(total_bytes: float = 2.9e9, threads: int | None = None, repeats: i
 
     threads = threads or flow_lbm._default_threads()
     vector = flow_lbm.cpu_vector_target()
-    config = ps.CreateKernelConfig(target=getattr(ps.Target, vector) if vector else ps.Target.GenericCPU)
-    if threads > 1:
-        config.cpu.openmp.enable = True
-        config.cpu.openmp.num_threads = threads
-    if vector:
-        config.cpu.vectorize.enable = True
-        config.cpu.vectorize.assume_inner_stride_one = True
+    config = flow_lbm.cpu_kernel_config("float64", threads, vector)  # the LB kernels' own CPU set-up
     fa, fb, fc = ps.fields("a, b, c: float64[1D]", layout="c")
     s = ps.TypedSymbol("s", "float64")
     triad = ps.create_kernel([ps.Assignment(fa.center, fb.center + s * fc.center)], config).compile()

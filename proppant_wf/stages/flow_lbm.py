@@ -81,6 +81,7 @@ __all__ = [
     "run_flow_stage",
     "run_stage",
     "cpu_vector_target",
+    "cpu_kernel_config",
     "gpu_available",
     "hydraulic_diameter",
     "main",
@@ -260,6 +261,23 @@ def _import_lbmpy() -> None:
 _KERNEL_CACHE: dict[tuple, Any] = {}
 
 
+def cpu_kernel_config(dtype: str, threads: int, vector: str | None) -> Any:
+    """pystencils CPU configuration of the LB kernels: OpenMP on ``threads`` > 1, SIMD on ``vector``
+    (:func:`cpu_vector_target`) with unit stride along x (fzyx layout: x is the unit-stride axis of every
+    array the data handling allocates)."""
+    from pystencils import CreateKernelConfig, Target
+
+    config = CreateKernelConfig(target=getattr(Target, vector) if vector else Target.GenericCPU,
+                                default_dtype=dtype)
+    if threads > 1:
+        config.cpu.openmp.enable = True
+        config.cpu.openmp.num_threads = threads
+    if vector:
+        config.cpu.vectorize.enable = True
+        config.cpu.vectorize.assume_inner_stride_one = True
+    return config
+
+
 def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | None) -> tuple[Any, Any]:
     """D3Q19 TRT + Guo stream-collide kernels of lbmpy's in-place AA pattern, ``(even, odd)``, with symbolic
     ``omega_e, omega_o, F_x, F_y, F_z`` on one PDF array.
@@ -295,15 +313,7 @@ def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | N
         if target_name == "gpu":
             config = CreateKernelConfig(target=Target.CUDA, default_dtype=dtype)
         else:
-            config = CreateKernelConfig(target=getattr(Target, vector) if vector else Target.GenericCPU,
-                                        default_dtype=dtype)
-            if threads > 1:
-                config.cpu.openmp.enable = True
-                config.cpu.openmp.num_threads = threads
-            if vector:
-                config.cpu.vectorize.enable = True
-                # fzyx layout: x is the unit-stride axis of every PDF array the data handling allocates
-                config.cpu.vectorize.assume_inner_stride_one = True
+            config = cpu_kernel_config(dtype, threads, vector)
         kernels.append(create_lb_function(lbm_config=lbm_config, lbm_optimisation=lbm_opt, config=config))
     _KERNEL_CACHE[key] = (kernels[0], kernels[1])
     return _KERNEL_CACHE[key]
