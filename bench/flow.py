@@ -20,8 +20,10 @@ import time
 import numpy as np
 
 from proppant_wf import case as case_mod
-from proppant_wf import pack as packing
-from proppant_wf.stages import flow_lbm, flow_openfoam, voxelize
+from proppant_wf.chain import pack as packing
+from proppant_wf.chain.flow import lbm as flow_lbm
+from proppant_wf.chain.flow import openfoam as flow_openfoam
+from proppant_wf.chain.pore_space import voxelize
 
 BYTES_PER_UPDATE = {"float64": 19 * 2 * 8, "float32": 19 * 2 * 4}
 

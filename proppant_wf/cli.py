@@ -15,8 +15,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from . import __version__
-from .case import CaseError, load
+from proppant_wf import __version__
+from proppant_wf.case import CaseError, load
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"pwf: {args.sweep}: {exc}", file=sys.stderr)
             return 2
     if args.command in ("compare", "diagnose", "calibrate", "synth"):
-        from .stages.dem import SolverError
+        from proppant_wf.chain.dem import SolverError
 
         try:
             return _evidence(args)
@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
             return 1
     try:
         case = load(args.case)
-        from . import mechanisms
+        from proppant_wf import mechanisms
 
         mechanisms.resolve(case)  # the mechanisms section is validated by the plugins that own it
     except CaseError as exc:
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
 def _evidence(args) -> int:
     import json
 
-    from .evidence import calibrate, compare, diagnose, measurements, report, synth
+    from proppant_wf.evidence import calibrate, compare, diagnose, measurements, report, synth
 
     if args.command == "synth":
         study = synth.make_study(args.out, args.hidden, seed=args.seed, kind=args.design, name=args.name)
@@ -123,8 +123,8 @@ def _evidence(args) -> int:
     study = measurements.load_study(args.study)
     fidelity = getattr(args, "fidelity", "fast")
     if fidelity == "full":
-        from . import pipeline
-        from .evidence import full
+        from proppant_wf.evidence import full
+        from proppant_wf.workflow import pipeline
 
         max_runs = full.DEFAULT_MAX_RUNS if args.max_solver_runs is None else args.max_solver_runs
         progress = pipeline.Progress(quiet=args.quiet)
@@ -178,7 +178,7 @@ def _evidence(args) -> int:
 
 
 def _sweep(args) -> int:
-    from .hpc import executors, sweep
+    from proppant_wf.hpc import executors, sweep
 
     s = sweep.load(args.sweep)
     root = args.out or Path("runs") / s.name
@@ -218,8 +218,8 @@ def _sweep(args) -> int:
 
 
 def _run(case, args) -> int:
-    from .pipeline import Progress, run
-    from .stages.dem import SolverError
+    from proppant_wf.chain.dem import SolverError
+    from proppant_wf.workflow.pipeline import Progress, run
 
     out = args.out or Path("runs") / case.name
     try:

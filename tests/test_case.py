@@ -6,8 +6,7 @@ import pytest
 import yaml
 
 from proppant_wf import case as case_mod
-from proppant_wf import materials
-from proppant_wf.case import CaseError
+from proppant_wf.case import CaseError, materials
 
 CASES = Path(__file__).resolve().parent.parent / "cases"
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from proppant_wf.stages import contact_faces, metrics
+from proppant_wf.chain.pore_space import faces as contact_faces
+from proppant_wf.physics import fracture as metrics
 from tests.conftest import small_case
 
 

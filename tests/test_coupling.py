@@ -16,9 +16,10 @@ import numpy as np
 import pytest
 
 from proppant_wf import case as case_mod
-from proppant_wf import pipeline
-from proppant_wf.pack import Pack
-from proppant_wf.stages import coupling, dem, metrics
+from proppant_wf.chain import coupling, dem
+from proppant_wf.chain.pack import Pack
+from proppant_wf.physics import fracture as metrics
+from proppant_wf.workflow import pipeline
 from tests.conftest import small_case
 
 # the coupling's tests need no permeability stage (tests/test_run.py runs the whole chain)

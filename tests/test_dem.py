@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from proppant_wf import pipeline
-from proppant_wf.pack import Pack
-from proppant_wf.stages import dem
+from proppant_wf.chain import dem
+from proppant_wf.chain.pack import Pack
+from proppant_wf.workflow import pipeline
 from tests.conftest import small_case
 
 pytestmark = pytest.mark.solver

@@ -20,9 +20,10 @@ import pytest
 import yaml
 
 from proppant_wf import case as case_mod
-from proppant_wf import cli, fast
+from proppant_wf import cli
 from proppant_wf import mechanisms as mech_mod
 from proppant_wf.evidence import calibrate, diagnose, full, measurements, synth
+from proppant_wf.models import fast
 
 MPA = 1e6
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from proppant_wf import case as case_mod
-from proppant_wf import fast
 from proppant_wf import mechanisms as mech_mod
+from proppant_wf.models import fast
 
 
 def _case(**sections):

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from proppant_wf import case as case_mod
-from proppant_wf import fast
-from proppant_wf import pack as packing
-from proppant_wf.stages import dem
+from proppant_wf.chain import dem
+from proppant_wf.chain import pack as packing
+from proppant_wf.models import fast
 
 pytestmark = [pytest.mark.solver, pytest.mark.slow]
 

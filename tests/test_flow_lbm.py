@@ -15,8 +15,8 @@ import pytest
 
 pytest.importorskip("lbmpy")
 
-from proppant_wf.stages import flow_lbm  # noqa: E402
-from proppant_wf.stages.flow_lbm import (  # noqa: E402
+from proppant_wf.chain.flow import lbm as flow_lbm  # noqa: E402
+from proppant_wf.chain.flow.lbm import (
     FlowSettings,
     FlowStageError,
     LBMFlowSolver,
@@ -24,7 +24,7 @@ from proppant_wf.stages.flow_lbm import (  # noqa: E402
     permeability,
     run_flow_stage,
 )
-from proppant_wf.stages.voxelize import solid_mask  # noqa: E402
+from proppant_wf.chain.pore_space.voxelize import solid_mask  # noqa: E402
 
 pytestmark = pytest.mark.solver
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from proppant_wf.stages import metrics
+from proppant_wf.physics import fracture as metrics
 
 L = 9e-3
 GRID = np.linspace(0.0, L, 37)  # 36 cells: 12 per block, block boundaries on nodes

@@ -2,7 +2,7 @@
 
 import pytest
 
-from proppant_wf import pipeline
+from proppant_wf.workflow import pipeline
 from tests.conftest import small_case
 
 pytestmark = [pytest.mark.solver, pytest.mark.slow]

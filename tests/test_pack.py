@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from proppant_wf import pack
+from proppant_wf.chain import pack
 from tests.conftest import small_case
 
 

@@ -7,9 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from proppant_wf import units
-from proppant_wf.case import CaseError
-from proppant_wf.stages import permeability
+from proppant_wf.case import CaseError, units
+from proppant_wf.chain.flow import stage as permeability
 from tests.conftest import small_case
 
 

@@ -14,7 +14,7 @@ import h5py
 import numpy as np
 import pytest
 
-from proppant_wf.stages import rock
+from proppant_wf.chain import rock
 
 LX, LY, H = 10e-3, 10e-3, 5e-3  # m, the paper's plate
 E, NU = 20e9, 0.25  # Pa, Table 2 sandstone after 2 hours in DI water
@@ -71,7 +71,7 @@ def random_case(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, P
 
 
 def test_import_does_not_load_dolfinx() -> None:
-    code = "import sys, proppant_wf.stages.rock; sys.exit('dolfinx' in sys.modules or 'ufl' in sys.modules)"
+    code = "import sys, proppant_wf.chain.rock; sys.exit('dolfinx' in sys.modules or 'ufl' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
 
 

@@ -144,6 +144,6 @@ def _env() -> dict[str, str]:
 
 
 def test_package_data_ships_the_templates():
-    from proppant_wf.stages import dem
+    from proppant_wf.chain import dem
 
     assert (Path(dem.TEMPLATES) / "closure.in.j2").exists()

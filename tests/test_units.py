@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from proppant_wf import units
+from proppant_wf.case import units
 
 
 def test_pressure_units_agree():

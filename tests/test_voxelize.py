@@ -9,8 +9,8 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from proppant_wf.stages import voxelize
-from proppant_wf.stages.voxelize import grid_shape, porosity, porosity_profile, solid_mask, surface_heights
+from proppant_wf.chain.pore_space import voxelize
+from proppant_wf.chain.pore_space.voxelize import grid_shape, porosity, porosity_profile, solid_mask, surface_heights
 
 
 def test_grid_shape_rounds_extents() -> None:

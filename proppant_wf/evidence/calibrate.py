@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from .. import fast
-from .. import mechanisms as mech_mod
-from .measurements import FREE_PARAMETERS, Series, Study
+from proppant_wf import mechanisms as mech_mod
+from proppant_wf.evidence.measurements import FREE_PARAMETERS, Series, Study
+from proppant_wf.models import fast
 
 START_FRACTIONS = (0.25, 0.75)
 
@@ -206,7 +206,7 @@ def calibrate(study: Study, add: str, write: bool = True) -> tuple[FitResult, li
     """Add mechanism ``add`` to the study's model, refit all its fitted parameters, append to the ledger."""
     mech = mech_mod.get(add)
     if mech.always_on:
-        from ..case import CaseError
+        from proppant_wf.case import CaseError
 
         raise CaseError(f"--add: {add!r} is always on; add one of {', '.join(mech_mod.catalogue())}")
     mechs, scales, ledger = model_state(study)

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from .calibrate import model_state, predict_series, series_residuals
-from .measurements import Study
+from proppant_wf.evidence.calibrate import model_state, predict_series, series_residuals
+from proppant_wf.evidence.measurements import Study
 
 SIGNIFICANCE = 0.01
 
@@ -133,7 +133,7 @@ def compare(study: Study, mechs=None, scales=None, predict=None) -> dict[str, An
            "reduced_chi2": chi2_total / max(1, n_total), "mechanisms": mechs, "scales": scales,
            "fidelity": "full" if full else "fast"}
     if full:
-        from .full import summary
+        from proppant_wf.evidence.full import summary
 
         out["solver_chain"] = summary(predict.log)
     return out
@@ -141,7 +141,7 @@ def compare(study: Study, mechs=None, scales=None, predict=None) -> dict[str, An
 
 def to_json(result: dict[str, Any], report_path=None) -> dict[str, Any]:
     """The comparison as plain data (``pwf compare --json``): the units named in the keys."""
-    from .. import units
+    from proppant_wf.case import units
 
     mdft = units.UNITS["conductivity"]["mD*ft"]
 

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
-from .. import mechanisms as mech_mod
-from .calibrate import fit, model_state, predict_series
-from .measurements import Study
+from proppant_wf import mechanisms as mech_mod
+from proppant_wf.evidence.calibrate import fit, model_state, predict_series
+from proppant_wf.evidence.measurements import Study
 
 BIC_THRESHOLD = -10.0
 P_THRESHOLD = 1e-3

@@ -31,10 +31,10 @@ from typing import Any
 
 import numpy as np
 
-from .. import mechanisms as mech_mod
-from .. import units
-from .calibrate import series_mechanisms, series_residuals
-from .measurements import Series, Study, StudyError
+from proppant_wf import mechanisms as mech_mod
+from proppant_wf.case import units
+from proppant_wf.evidence.calibrate import series_mechanisms, series_residuals
+from proppant_wf.evidence.measurements import Series, Study, StudyError
 
 DEFAULT_MAX_RUNS = 12
 MAX_RUNS_LIMIT = 10_000
@@ -97,7 +97,7 @@ def check_budget(study: Study, variants: int, max_runs: int, command: str) -> in
 
 
 def _rock_source(rock) -> dict[str, Any]:
-    from .. import materials
+    from proppant_wf.case import materials
 
     out: dict[str, Any] = {}
     if rock.name in materials.ROCKS:
@@ -115,7 +115,7 @@ def chain_case(series: Series, mechs: dict[str, dict[str, float]], scales: dict[
     Returns ``(case, info)``, info: ``applied`` (mechanisms in the chain), ``not_in_chain`` (lines for the
     others), ``notes`` (scales not applied), ``rock_youngs_modulus`` (Pa).
     """
-    from .. import case as case_mod
+    from proppant_wf import case as case_mod
 
     scales = scales or {}
     where = f"series[{index}] ({series.name})"
@@ -176,7 +176,8 @@ class ChainPredictor:
 
     def run_case(self, case, out: Path) -> tuple[list[dict[str, Any]], bool, bool, bool]:
         """Run ``case`` in ``out`` through ``pipeline.run``: (results rows, all cached, coupled, flow ran)."""
-        from .. import pipeline, results
+        from proppant_wf import results
+        from proppant_wf.workflow import pipeline
 
         progress = self.progress or pipeline.Progress(quiet=True)
         progress.note(f"{case.name}: {len(case.closure_pressures)} closure pressures through the solver chain "
@@ -259,7 +260,7 @@ def diagnose_full(study: Study, fast_result: dict[str, Any], max_runs: int = DEF
     (Delta BIC_full = chi2_full_after - chi2_full_before + k ln n < ``BIC_THRESHOLD``); a null verdict is
     confirmed when the best-ranked candidate is not. Candidates the chain cannot represent are reported so.
     """
-    from .diagnose import BIC_THRESHOLD
+    from proppant_wf.evidence.diagnose import BIC_THRESHOLD
 
     fits = fast_result["fits"]
     before = fast_result["before"]

@@ -31,9 +31,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .. import case as case_mod
-from .. import units
-from ..case import CaseError
+from proppant_wf import case as case_mod
+from proppant_wf.case import CaseError, units
 
 FREE_PARAMETERS = {
     # name: (bounds, default, log) - multipliers shared by all series of a study
@@ -200,7 +199,7 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def load_study(path: str | Path) -> Study:
-    from .. import mechanisms as mech_mod
+    from proppant_wf import mechanisms as mech_mod
 
     path = Path(path)
     try:

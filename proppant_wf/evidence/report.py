@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import units
+from proppant_wf.case import units
 
 MDFT = units.UNITS["conductivity"]["mD*ft"]
 

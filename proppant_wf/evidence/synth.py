@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .. import mechanisms as mech_mod
-from .measurements import Data, load_study, write_csv
+from proppant_wf import mechanisms as mech_mod
+from proppant_wf.evidence.measurements import Data, load_study, write_csv
 
 SIGMA_WIDTH = 2e-6  # m
 SIGMA_COND = 0.04  # relative
@@ -63,8 +63,8 @@ def design(kind: str = "default") -> list[dict[str, Any]]:
 def make_study(out_dir: str | Path, hidden: str | None, params: dict[str, float] | None = None, seed: int = 0,
                kind: str = "default", name: str | None = None):
     """Write a study with ``hidden`` switched on (None: no hidden effect) and return it loaded."""
-    from .calibrate import predict_series
-    from .measurements import Series
+    from proppant_wf.evidence.calibrate import predict_series
+    from proppant_wf.evidence.measurements import Series
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -75,9 +75,9 @@ def make_study(out_dir: str | Path, hidden: str | None, params: dict[str, float]
         truth[hidden] = {**mech.defaults(), **TRUE_PARAMETERS.get(hidden, {}), **(params or {})}
     name = name or f"hidden_{hidden or 'none'}_{seed}"
     series_yaml = []
-    from .. import case as case_mod
-    from .. import units
-    from .measurements import _merge
+    from proppant_wf import case as case_mod
+    from proppant_wf.case import units
+    from proppant_wf.evidence.measurements import _merge
 
     for s in design(kind):
         case = case_mod.from_dict({**_merge(BASE_CASE, s["overrides"]), "name": s["name"]})

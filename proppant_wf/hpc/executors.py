@@ -23,10 +23,10 @@ import jinja2
 import numpy as np
 import yaml
 
-from ..case import CaseError
-from ..workspace import atomic_write_text
-from .sweep import Sweep
-from .task import run_task
+from proppant_wf.case import CaseError
+from proppant_wf.hpc.sweep import Sweep
+from proppant_wf.hpc.task import run_task
+from proppant_wf.workflow.workspace import atomic_write_text
 
 TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
 

@@ -30,9 +30,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .. import units
-from ..case import CaseError, from_dict
-from ..workspace import data_hash
+from proppant_wf.case import CaseError, from_dict, units
+from proppant_wf.workflow.workspace import data_hash
 
 _SAFE = re.compile(r"^[A-Za-z0-9_.-]+$")
 _FIELD = re.compile(r"^[a-z_]+(\.[a-z_]+)*$")

@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..workspace import atomic_write_text
+from proppant_wf.workflow.workspace import atomic_write_text
 
 
 def run_task(point_dir: Path) -> int:

@@ -12,7 +12,7 @@ default, prior) and acts only through hooks:
   the rock's Young's modulus). A mechanism that overrides it is *in the solver chain*
   (:func:`in_solver_chain`); full-fidelity evidence (``pwf compare|diagnose --fidelity full``) applies
   it and reports every other one as "not in the solver chain yet - fast model only";
-* fast model (:mod:`proppant_wf.fast`): :meth:`Mechanism.fast_material`, :meth:`Mechanism.fast_load`,
+* fast model (:mod:`proppant_wf.models.fast`): :meth:`Mechanism.fast_material`, :meth:`Mechanism.fast_load`,
   :meth:`Mechanism.fast_embedment`, :meth:`Mechanism.fast_pore`.
 
 Discovery: the built-ins below plus every entry point of the group ``proppant_wf.mechanisms``
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from importlib import metadata
 from typing import Any
 
-from .. import units
+from proppant_wf.case import units
 
 ENTRY_POINT_GROUP = "proppant_wf.mechanisms"
 BUILTINS = ("embedment", "crushing", "softening", "roughness", "fines", "plasticity", "creep")
@@ -44,7 +44,7 @@ BUILTINS = ("embedment", "crushing", "softening", "roughness", "fines", "plastic
 class Parameter:
     """One parameter of a mechanism, in SI inside.
 
-    ``dimension`` is a :data:`proppant_wf.units.UNITS` dimension (``None``: dimensionless number);
+    ``dimension`` is a :data:`proppant_wf.case.units.UNITS` dimension (``None``: dimensionless number);
     ``unit`` is the display unit. ``prior`` is ``"uniform"`` or ``"log-uniform"`` over ``bounds``
     (also the scale the fits work in). ``fit``: whether diagnose/calibrate fit it. ``condition``: a
     condition of the experiment (soak time), read from a study series rather than fitted.
@@ -73,7 +73,7 @@ class Parameter:
         return units.format_quantity(si_value, self.unit, self.dimension)
 
     def parse(self, value: Any, field: str) -> float:
-        from ..case import CaseError
+        from proppant_wf.case import CaseError
 
         if self.dimension is None:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -143,7 +143,7 @@ class Mechanism:
         """
         return None
 
-    # -- fast-model hooks (state: proppant_wf.fast.State, arrays over the measurement points) ---------
+    # -- fast-model hooks (state: proppant_wf.models.fast.State, arrays over the measurement points) ---------
     def fast_material(self, state, params: dict[str, float]) -> None:
         """Material properties (state.rock_E, state.grain_E, ...)."""
 
@@ -232,7 +232,7 @@ def register(mech: Mechanism | type) -> Mechanism:
 
 
 def get(name: str) -> Mechanism:
-    from ..case import CaseError
+    from proppant_wf.case import CaseError
 
     reg = registry()
     if name not in reg:
@@ -247,7 +247,7 @@ def catalogue() -> list[str]:
 
 def parse_params(mech: Mechanism, raw: Any, prefix: str | None = None, case=None) -> dict[str, float]:
     """Validate one mechanism's parameter mapping (units, ranges) → SI dict with defaults filled."""
-    from ..case import CaseError
+    from proppant_wf.case import CaseError
 
     prefix = prefix or f"mechanisms.{mech.name}"
     if raw is None or raw is True or raw == {}:

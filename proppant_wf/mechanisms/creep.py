@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import Mechanism, Parameter
+from proppant_wf.mechanisms import Mechanism, Parameter
 
 
 class Creep(Mechanism):

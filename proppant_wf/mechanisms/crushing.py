@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from . import Mechanism, Parameter
+from proppant_wf.mechanisms import Mechanism, Parameter
 
 FRAGMENT_RADII = (0.5, 0.5, 0.33, 0.33)
 FRAGMENT_SCALE = 1.4559

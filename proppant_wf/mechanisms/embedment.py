@@ -2,13 +2,13 @@
 
 Solver chain: intrinsic - the DEM's Hertz contacts with the rock's modulus and, with ``coupling.enabled``,
 the rock stage's elastic FE plates under the DEM contact forces (``apply_to_case`` returns the case
-unchanged). Fast model: Hertz contact of a sphere on a half-space (done in :mod:`proppant_wf.fast`); this
+unchanged). Fast model: Hertz contact of a sphere on a half-space (done in :mod:`proppant_wf.models.fast`); this
 module has no parameters.
 """
 
 from __future__ import annotations
 
-from . import Mechanism
+from proppant_wf.mechanisms import Mechanism
 
 
 class Embedment(Mechanism):

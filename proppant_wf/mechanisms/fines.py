@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import Mechanism, Parameter
-from .crushing import characteristic_stress
+from proppant_wf.mechanisms import Mechanism, Parameter
+from proppant_wf.mechanisms.crushing import characteristic_stress
 
 STRESS_REF = 100e6
 

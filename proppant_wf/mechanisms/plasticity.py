@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from . import Mechanism, Parameter
+from proppant_wf.mechanisms import Mechanism, Parameter
 
 
 class Plasticity(Mechanism):

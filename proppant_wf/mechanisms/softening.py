@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from . import Mechanism, Parameter, case_with_material, material_props
+from proppant_wf.mechanisms import Mechanism, Parameter, case_with_material, material_props
 
 
 class Softening(Mechanism):

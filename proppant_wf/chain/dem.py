@@ -39,12 +39,12 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
-from ..case import Case
-from ..pack import Pack
-from ..units import exact
-from ..workspace import atomic_save_npz, atomic_write_text
+from proppant_wf.case import Case
+from proppant_wf.case.units import exact
+from proppant_wf.chain.pack import Pack
+from proppant_wf.workflow.workspace import atomic_save_npz, atomic_write_text
 
-TEMPLATES = Path(__file__).resolve().parent.parent / "templates" / "liggghts"
+TEMPLATES = Path(__file__).resolve().parents[1] / "templates" / "liggghts"
 GRAIN_TYPE, PLATE_TYPE = 1, 2
 
 

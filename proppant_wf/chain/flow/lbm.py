@@ -10,7 +10,7 @@ Physics and conventions (paper "LB Method", Eqs. 6-7):
   ``z_boundary="walls"`` (the default) the plates are the z *ghost layers*: every one of the ``nz`` mask
   layers is part of the domain and the walls sit half a voxel outside the first and last layer, so a channel
   of ``nz`` fluid layers has aperture ``h = nz`` voxels exactly. Plate material inside the mask (deformed,
-  embedded plates from :func:`proppant_wf.stages.voxelize.solid_mask`) is ordinary solid voxels.
+  embedded plates from :func:`proppant_wf.chain.pore_space.voxelize.solid_mask`) is ordinary solid voxels.
   ``z_boundary="periodic"`` makes z periodic too (validation against periodic sphere arrays).
 * Darcy (Eq. 7): ``v = <u>`` averaged over the WHOLE grid (solid voxels count with zero velocity), and
   ``k = mu <u> / F`` in lattice units (``rho = 1``), times ``voxel**2`` for m^2. The permeability therefore
@@ -21,7 +21,7 @@ Physics and conventions (paper "LB Method", Eqs. 6-7):
   opposite directions). With Guo forcing their first moment exceeds the physical velocity by ``F/2``
   (lbmpy's own getter adds another ``F/2``): the velocity used here is ``j - F/2``.
 
-File contract of ``python -m proppant_wf.stages.flow_lbm STAGE_DIR``:
+File contract of ``python -m proppant_wf.chain.flow.lbm STAGE_DIR``:
 
 * reads ``STAGE_DIR/mask.npy`` (bool ``(nx, ny, nz)``, ``True`` = solid) and ``STAGE_DIR/flow_input.json``
   (``voxel`` m, ``directions``, ``tau``, ``tolerance``, ``check_interval``, ``max_steps``, ``dtype``,
@@ -52,8 +52,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from ..workspace import atomic_save_npz_compressed  # noqa: E402
-from .flow_stage import (  # noqa: E402
+from proppant_wf.chain.flow.backend import (
     DIRECTIONS,
     OUTPUT_FILE,
     DirectionResult,
@@ -69,6 +68,7 @@ from .flow_stage import (  # noqa: E402
     stage_main,
     write_json_atomic,
 )
+from proppant_wf.workflow.workspace import atomic_save_npz_compressed  # noqa: E402
 
 __all__ = [
     "FlowSettings",
@@ -981,7 +981,7 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
 
 def run_flow_stage(stage_dir: str | Path, python: str | None = None, threads: int | None = None,
                    timeout: float | None = None) -> dict[str, Any]:
-    """Run ``python -m proppant_wf.stages.flow_lbm STAGE_DIR`` as a subprocess and return its output JSON.
+    """Run ``python -m proppant_wf.chain.flow.lbm STAGE_DIR`` as a subprocess and return its output JSON.
 
     Raises :class:`FlowStageError` naming ``STAGE_DIR/flow_lbm.log`` (with its last lines) on failure.
     """
@@ -992,7 +992,7 @@ def run_flow_stage(stage_dir: str | Path, python: str | None = None, threads: in
     env.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see main()
     if threads:
         env["OMP_NUM_THREADS"] = str(int(threads))
-    return run_subprocess("flow_lbm", stage_dir, LOG_FILE, env, python, timeout)
+    return run_subprocess("lbm", stage_dir, LOG_FILE, env, python, timeout)
 
 
 def _reexec_with_fixed_hash_seed() -> None:
@@ -1005,16 +1005,16 @@ def _reexec_with_fixed_hash_seed() -> None:
     """
     if os.environ.get("PYTHONHASHSEED") is None:
         env = dict(os.environ, PYTHONHASHSEED="0")
-        os.execve(sys.executable, [sys.executable, "-m", "proppant_wf.stages.flow_lbm", *sys.argv[1:]], env)
+        os.execve(sys.executable, [sys.executable, "-m", "proppant_wf.chain.flow.lbm", *sys.argv[1:]], env)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Command line: ``python -m proppant_wf.stages.flow_lbm STAGE_DIR``."""
+    """Command line: ``python -m proppant_wf.chain.flow.lbm STAGE_DIR``."""
     # Two OpenMP regions per step of a few ms each: sleeping instead of spinning at their barriers costs
     # microseconds, and on a machine shared with other jobs it was 1.5x faster (libgomp reads it at load,
     # before the first kernel module is imported).
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    return stage_main("flow_lbm", argv, run_stage, LOG_FILE)
+    return stage_main("lbm", argv, run_stage, LOG_FILE)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .case import Case
+from proppant_wf.case import Case
 
 LOOSE_FRACTION = 0.45  # solid fraction of the initial multilayer slab (random loose packing ~0.55-0.60)
 

@@ -2,7 +2,7 @@
 
 The stage works through files in a stage directory (see ``docs/rock.md``)::
 
-    python -m proppant_wf.stages.rock STAGE_DIR
+    python -m proppant_wf.chain.rock STAGE_DIR
 
 reads ``STAGE_DIR/rock_input.npz``, solves linear elasticity on a Q1 hexahedral plate loaded by the contact
 forces of the proppant pack, and writes ``STAGE_DIR/rock_output.npz`` (atomically), ``STAGE_DIR/rock.log`` and
@@ -125,7 +125,7 @@ def _dolfinx_python(python: str | os.PathLike[str] | None) -> str:
 
 def run_rock_stage(stage_dir: str | os.PathLike[str], python: str | os.PathLike[str] | None = None,
                    timeout: float | None = None) -> dict[str, Any]:
-    """Run ``python -m proppant_wf.stages.rock STAGE_DIR`` in a subprocess and return its output dict.
+    """Run ``python -m proppant_wf.chain.rock STAGE_DIR`` in a subprocess and return its output dict.
 
     ``python`` names the interpreter with dolfinx (default ``$PWF_DOLFINX_PYTHON``, else
     ``sys.executable``). This package's parent folder is put on the child's PYTHONPATH, so the interpreter
@@ -138,7 +138,7 @@ def run_rock_stage(stage_dir: str | os.PathLike[str], python: str | os.PathLike[
     env = dict(os.environ)
     package_root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
-    cmd = [py, "-m", "proppant_wf.stages.rock", str(stage_dir)]
+    cmd = [py, "-m", "proppant_wf.chain.rock", str(stage_dir)]
     started = time.time()
     try:
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout, check=False)
@@ -584,10 +584,10 @@ def _remove_in_plane_rigid_motion(u: np.ndarray, xyz: np.ndarray, bottom: np.nda
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: ``python -m proppant_wf.stages.rock STAGE_DIR``; returns the exit code."""
+    """Entry point: ``python -m proppant_wf.chain.rock STAGE_DIR``; returns the exit code."""
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 1:
-        print("usage: python -m proppant_wf.stages.rock STAGE_DIR", file=sys.stderr)
+        print("usage: python -m proppant_wf.chain.rock STAGE_DIR", file=sys.stderr)
         return 2
     stage_dir = Path(argv[0])
     if not stage_dir.is_dir():

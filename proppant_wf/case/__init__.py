@@ -15,7 +15,7 @@ from typing import Any
 
 import yaml
 
-from . import materials, units
+from proppant_wf.case import materials, units
 
 
 class CaseError(ValueError):

@@ -23,14 +23,15 @@ import h5py
 import numpy as np
 import yaml
 
-from . import __version__, units
-from .stages import coupling as coupling_stage
-from .stages import metrics
-from .units import exact
-from .workspace import atomic_write_text, data_hash
+from proppant_wf import __version__
+from proppant_wf.case import units
+from proppant_wf.case.units import exact
+from proppant_wf.chain import coupling as coupling_stage
+from proppant_wf.physics import fracture as metrics
+from proppant_wf.workflow.workspace import atomic_write_text, data_hash
 
 if TYPE_CHECKING:
-    from .pipeline import RunResult
+    from proppant_wf.workflow.pipeline import RunResult
 
 RESULT_FILES = ("results.csv", "results.h5", "width.png")
 CSV_COLUMNS = (

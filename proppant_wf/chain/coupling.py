@@ -1,4 +1,4 @@
-"""Coupling of the FE rock plates (stages/rock.py) to the DEM (stages/dem.py) at each closure pressure.
+"""Coupling of the FE rock plates (chain/rock.py) to the DEM (chain/dem.py) at each closure pressure.
 
 The split of the deformation (docs/coupling.md has the derivation and the checks):
 
@@ -48,10 +48,11 @@ from typing import Any
 
 import numpy as np
 
-from ..case import Case
-from ..pack import Pack
-from ..workspace import StageRecord, Workspace, atomic_save_npz, data_hash
-from . import dem, metrics, rock
+from proppant_wf.case import Case
+from proppant_wf.chain import dem, rock
+from proppant_wf.chain.pack import Pack
+from proppant_wf.physics import fracture as metrics
+from proppant_wf.workflow.workspace import StageRecord, Workspace, atomic_save_npz, data_hash
 
 KERNEL_OUTPUT = "kernel.npz"
 ROCK_OUTPUT = "coupling.npz"

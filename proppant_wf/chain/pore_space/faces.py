@@ -1,6 +1,6 @@
 """The deformed contact faces of the two rock plates as height fields on the flow stage's voxel columns.
 
-A coupled closure step (stages/coupling.py) leaves, per plate, the FE face displacement at mesh scale
+A coupled closure step (chain/coupling.py) leaves, per plate, the FE face displacement at mesh scale
 (``<plate>_face_u`` on the face nodes, ~1/3 mm cells) and the contacts that loaded it. The FE field alone is
 too coarse for the pore space: it spreads each contact's own response over a cell and has no crater. Here
 each contact's own mesh-scale FE response is taken back out (force times the plate's unit response, the
@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..case import Case
-from . import metrics
-from .coupling import PLATES, Kernel, _bilinear
+from proppant_wf.case import Case
+from proppant_wf.chain.coupling import PLATES, Kernel, _bilinear
+from proppant_wf.physics import fracture as metrics
 
 __all__ = ["SWAP_CELLS", "FaceHeights", "crater_profile", "deformed_faces"]
 

@@ -6,7 +6,7 @@ when its centre lies inside a sphere, below the bottom plate face or above the t
 x and y are periodic (a sphere crossing a side of the box wraps around), z is not.
 
 The mask is ``bool`` with shape ``(nx, ny, nz)``, ``True`` = solid, which is the file contract of
-:mod:`proppant_wf.stages.flow_lbm` (``mask.npy``).
+:mod:`proppant_wf.chain.flow.lbm` (``mask.npy``).
 """
 
 from __future__ import annotations

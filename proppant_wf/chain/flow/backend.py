@@ -1,6 +1,6 @@
-"""The file contract both flow backends share (stages/flow_lbm.py, stages/flow_openfoam.py).
+"""The file contract both flow backends share (chain/flow/lbm.py, chain/flow/openfoam.py).
 
-A backend runs as ``python -m proppant_wf.stages.<backend> STAGE_DIR``: it reads ``mask.npy`` and
+A backend runs as ``python -m proppant_wf.chain.flow.<backend> STAGE_DIR``: it reads ``mask.npy`` and
 ``flow_input.json`` from the stage directory, writes ``flow_output.json`` atomically and logs to its own log
 file there. This module holds what is the same for both: the errors, reading and checking the inputs,
 the atomic JSON writer, the command-line entry and the parent's side of the subprocess.
@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ..workspace import atomic_write_text
+from proppant_wf.workflow.workspace import atomic_write_text
 
 __all__ = ["FlowInputError", "FlowStageError", "MASK_FILE", "INPUT_FILE", "OUTPUT_FILE", "DIRECTIONS",
            "DirectionResult", "PoreGeometry", "pore_geometry", "hydraulic_diameter", "read_input_json",
@@ -73,7 +73,7 @@ def parse_directions(raw: Mapping[str, Any], path: Path) -> list[str]:
 
 def si_value(raw: Mapping[str, Any], key: str, dimension: str, default: float | None = None) -> float | None:
     """A number (SI) or a string with a unit (``"0.02 mm"``) of an input, in SI."""
-    from proppant_wf import units
+    from proppant_wf.case import units
 
     value = raw.get(key, default)
     if isinstance(value, str):
@@ -199,11 +199,11 @@ def write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
 
 def stage_main(prog: str, argv: Sequence[str] | None, run_stage: Callable[[Path], dict[str, Any]],
                log_file: str) -> int:
-    """Command line ``python -m proppant_wf.stages.<prog> STAGE_DIR``: 0 done, 2 bad input, 1 failure."""
+    """Command line ``python -m proppant_wf.chain.flow.<prog> STAGE_DIR``: 0 done, 2 bad input, 1 failure."""
     log = logging.getLogger(f"proppant_wf.{prog}")
     args = list(sys.argv[1:] if argv is None else argv)
     if len(args) != 1 or args[0] in ("-h", "--help"):
-        print(f"usage: python -m proppant_wf.stages.{prog} STAGE_DIR", file=sys.stderr)
+        print(f"usage: python -m proppant_wf.chain.flow.{prog} STAGE_DIR", file=sys.stderr)
         return 2
     stage_dir = Path(args[0])
     if not stage_dir.is_dir():
@@ -233,14 +233,14 @@ def stage_main(prog: str, argv: Sequence[str] | None, run_stage: Callable[[Path]
 
 def run_subprocess(prog: str, stage_dir: str | Path, log_file: str, env: Mapping[str, str],
                    python: str | None = None, timeout: float | None = None) -> dict[str, Any]:
-    """Run ``python -m proppant_wf.stages.<prog> STAGE_DIR`` and return its ``flow_output.json``.
+    """Run ``python -m proppant_wf.chain.flow.<prog> STAGE_DIR`` and return its ``flow_output.json``.
 
     Raises :class:`FlowStageError` naming the stage's log file (with its last lines) when the process fails,
     times out or writes no output; the subprocess's stderr is appended to that log.
     """
     stage_dir = Path(stage_dir).resolve()
     log_path = stage_dir / log_file
-    cmd = [python or sys.executable, "-m", f"proppant_wf.stages.{prog}", str(stage_dir)]
+    cmd = [python or sys.executable, "-m", f"proppant_wf.chain.flow.{prog}", str(stage_dir)]
     try:
         proc = subprocess.run(cmd, env=dict(env), capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired as exc:

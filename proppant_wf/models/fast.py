@@ -3,7 +3,7 @@ milliseconds, from the physics of the pack (not a curve fit). See docs/fast_mode
 
 Steps (arrays over the points, vectorized):
 
-1. Grains: number per face area from the concentration (as :mod:`proppant_wf.pack` does), the Sauter
+1. Grains: number per face area from the concentration (as :mod:`proppant_wf.chain.pack` does), the Sauter
    diameter d_s of the size distribution (load-bearing and flow diameter).
 2. Contacts: monolayer - every grain touches both faces (n_wall = n_A). Multilayer - load-bearing
    columns (force chains) from face to face: a pack that seats on its loose slab (two-grain columns span
@@ -33,8 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from . import mechanisms as mech_mod
-from .pack import LOOSE_FRACTION
+from proppant_wf import mechanisms as mech_mod
+from proppant_wf.chain.pack import LOOSE_FRACTION
 
 KOZENY_CARMAN = 180.0  # Carman's constant: Kozeny constant 5 x 36 for spheres (Carman 1937)
 JAMMED_COVERAGE = 0.82  # projected-area fraction at which random discs jam (wall layer of a multilayer)

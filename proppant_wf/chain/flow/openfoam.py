@@ -1,6 +1,6 @@
 """OpenFOAM permeability stage: simpleFoam (SIMPLEC) on one hex per fluid voxel.
 
-The second, independent flow backend beside :mod:`proppant_wf.stages.flow_lbm`; both read the same mask
+The second, independent flow backend beside :mod:`proppant_wf.chain.flow.lbm`; both read the same mask
 and report the same permeability definition, so they are interchangeable in the pipeline.
 
 Physics and conventions (identical to the lattice-Boltzmann backend):
@@ -28,7 +28,7 @@ Physics and conventions (identical to the lattice-Boltzmann backend):
   the next stays below ``tolerance`` for ``consecutive`` iterations, the file ``STOP`` is created in the
   case, which OpenFOAM's ``abort`` function object turns into "write now and end" (parallel-safe).
 
-File contract of ``python -m proppant_wf.stages.flow_openfoam STAGE_DIR`` (the LB stage's, see there):
+File contract of ``python -m proppant_wf.chain.flow.openfoam STAGE_DIR`` (the LB stage's, see there):
 
 * reads ``STAGE_DIR/mask.npy`` (bool ``(nx, ny, nz)``, ``True`` = solid) and ``STAGE_DIR/flow_input.json``
   (``voxel`` m, ``directions``, ``tolerance``, ``threads`` (= MPI processes), ``viscosity``, ``density``,
@@ -65,7 +65,7 @@ from typing import Any
 import jinja2
 import numpy as np
 
-from .flow_stage import (
+from proppant_wf.chain.flow.backend import (
     DIRECTIONS,
     OUTPUT_FILE,
     DirectionResult,
@@ -100,7 +100,7 @@ __all__ = [
 
 log = logging.getLogger("proppant_wf.flow_openfoam")
 
-TEMPLATES = Path(__file__).resolve().parent.parent / "templates" / "openfoam"
+TEMPLATES = Path(__file__).resolve().parents[2] / "templates" / "openfoam"
 LOG_FILE = "flow_openfoam.log"
 CASES_DIR = "openfoam"
 STOP_FILE = "STOP"
@@ -888,7 +888,7 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
 
 def run_flow_stage(stage_dir: str | Path, python: str | None = None, threads: int | None = None,
                    timeout: float | None = None) -> dict[str, Any]:
-    """Run ``python -m proppant_wf.stages.flow_openfoam STAGE_DIR`` as a subprocess; return its output JSON.
+    """Run ``python -m proppant_wf.chain.flow.openfoam STAGE_DIR`` as a subprocess; return its output JSON.
 
     ``threads`` sets the number of MPI processes (``PWF_OPENFOAM_PROCESSES``, overriding flow_input.json).
     Raises :class:`FlowStageError` naming ``STAGE_DIR/flow_openfoam.log`` (with its last lines) on failure,
@@ -899,12 +899,12 @@ def run_flow_stage(stage_dir: str | Path, python: str | None = None, threads: in
     env = dict(os.environ)
     if threads:
         env["PWF_OPENFOAM_PROCESSES"] = str(int(threads))
-    return run_subprocess("flow_openfoam", stage_dir, LOG_FILE, env, python, timeout)
+    return run_subprocess("openfoam", stage_dir, LOG_FILE, env, python, timeout)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Command line: ``python -m proppant_wf.stages.flow_openfoam STAGE_DIR``."""
-    return stage_main("flow_openfoam", argv, run_stage, LOG_FILE)
+    """Command line: ``python -m proppant_wf.chain.flow.openfoam STAGE_DIR``."""
+    return stage_main("openfoam", argv, run_stage, LOG_FILE)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ File contract (the stage directory):
 
 inputs   the DEM step's ``dem.npz`` (grains and plate positions) and, for a coupled step, its ``coupling.npz``
          and the coupling's ``kernel.npz``, from which the deformed contact faces are built
-         (stages/contact_faces.py) and written as height grids (``faces.npz``: ``x``, ``y``, ``bottom``,
+         (chain/pore_space/faces.py) and written as height grids (``faces.npz``: ``x``, ``y``, ``bottom``,
          ``top``, m, on the voxel columns)
 outputs  ``mask.npy`` (solid = True, (nx, ny, nz), x–y periodic, z from the lowest point of the bottom face to
          the highest of the top face), one folder per backend (``lbm/``, ``openfoam/``) with the backend's own
@@ -30,10 +30,10 @@ from typing import Any
 
 import numpy as np
 
-from .. import units
-from ..case import Case, CaseError
-from ..workspace import atomic_save_npz, atomic_write_text
-from . import contact_faces, voxelize
+from proppant_wf.case import Case, CaseError, units
+from proppant_wf.chain.pore_space import faces as contact_faces
+from proppant_wf.chain.pore_space import voxelize
+from proppant_wf.workflow.workspace import atomic_save_npz, atomic_write_text
 
 OUTPUT = "flow.json"
 FACES_OUTPUT = "faces.npz"
@@ -235,10 +235,10 @@ def run_flow(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | Non
 
 def _backend(name: str):
     if name == "lbm":
-        from . import flow_lbm
+        from proppant_wf.chain.flow import lbm as flow_lbm
 
         return flow_lbm
-    from . import flow_openfoam
+    from proppant_wf.chain.flow import openfoam as flow_openfoam
 
     return flow_openfoam
 

@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import materials
-from . import pack as packing
-from .case import Case
-from .stages import coupling, dem, permeability
-from .units import format_quantity
-from .workspace import StageRecord, Workspace, atomic_save_npz
+from proppant_wf.case import Case, materials
+from proppant_wf.case.units import format_quantity
+from proppant_wf.chain import coupling, dem
+from proppant_wf.chain import pack as packing
+from proppant_wf.chain.flow import stage as permeability
+from proppant_wf.workflow.workspace import StageRecord, Workspace, atomic_save_npz
 
 
 class Progress:
@@ -97,7 +97,7 @@ def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.P
 
     flow_records = _flow_steps(ws, case, records[1:], progress)
     result = RunResult(case, ws, pack_record, records[0], records[1:], reference, flow_records)
-    from . import results
+    from proppant_wf import results
 
     progress.start("results")
     results.write(result)
