@@ -16,24 +16,59 @@ import sys
 from pathlib import Path
 
 from proppant_wf import __version__
-from proppant_wf.case import CaseError, load
+from proppant_wf.case import load
+from proppant_wf.errors import CaseError, SolverError
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``pwf``: run the command of ``argv`` and return its exit code.
+
+    Bad input (:class:`CaseError`, :class:`StudyError`) exits 2 with one line naming the file and the field; a
+    failing solver (:class:`SolverError`: LIGGGHTS, the rock stage, a flow backend) exits 1 with one line
+    naming the solver and its log, then the log's last lines. Neither ends in a traceback.
+    """
+    args = build_parser().parse_args(argv)
+    try:
+        return _dispatch(args)
+    except CaseError as exc:
+        print(f"pwf: {_subject(args)}: {exc}", file=sys.stderr)
+        return 2
+    except SolverError as exc:
+        print(f"pwf: {exc}", file=sys.stderr)
+        return 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``pwf`` command line: one subcommand per task."""
     parser = argparse.ArgumentParser(prog="pwf", description="Proppant embedment in narrow fractures.")
     parser.add_argument("--version", action="version", version=f"proppant_wf {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_case_commands(sub)
+    _add_evidence_commands(sub)
+    _add_sweep_commands(sub)
+    return parser
 
+
+def _add_case_commands(sub: argparse._SubParsersAction) -> None:
+    """``run``, ``check`` and ``doctor``."""
     run_p = sub.add_parser("run", help="run a case through the solver chain")
     run_p.add_argument("case", type=Path, help="case file (YAML)")
     run_p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<case name>)")
     run_p.add_argument("--quiet", action="store_true", help="no progress lines")
+    run_p.add_argument("--stage-store", type=Path, default=None, metavar="DIR",
+                       help="stage folders shared with other runs (a sweep's <sweep>/stages; default: <out>/stages)")
+    run_p.add_argument("--fast-only-mechanisms", choices=("refuse", "ignore"), default="refuse",
+                       help="a mechanism the solver chain does not represent yet: refuse the case (default) or run "
+                            "without it and record what was left out")
 
     check_p = sub.add_parser("check", help="validate a case file without running anything")
     check_p.add_argument("case", type=Path)
 
     sub.add_parser("doctor", help="list the solvers with their versions and paths")
 
+
+def _add_evidence_commands(sub: argparse._SubParsersAction) -> None:
+    """``compare``, ``diagnose``, ``calibrate`` and ``synth``: the evidence loop."""
     cmp_p = sub.add_parser("compare", help="model against the measurements of a study; writes an HTML report")
     cmp_p.add_argument("study", type=Path, help="study file (YAML)")
     cmp_p.add_argument("--out", type=Path, default=None, help="report file (default: <study>.report.html)")
@@ -65,6 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     syn_p.add_argument("--design", choices=("default", "ambiguous"), default="default")
     syn_p.add_argument("--name", default=None, help="study name")
 
+
+def _add_sweep_commands(sub: argparse._SubParsersAction) -> None:
+    """``sweep``, ``status`` and ``collect``."""
     for name, text in (("sweep", "expand a sweep file and run its points (local pool or Slurm array)"),
                        ("status", "each point's state: done, failed (with its log's last lines), pending"),
                        ("collect", "gather the points' results into one CSV table")):
@@ -77,38 +115,31 @@ def main(argv: list[str] | None = None) -> int:
             sp.add_argument("--dry-run", action="store_true", help="list the points, run nothing")
             sp.add_argument("--resubmit-failed", action="store_true", help="run only the points that failed")
 
-    args = parser.parse_args(argv)
+
+def _dispatch(args: argparse.Namespace) -> int:
+    """Run the parsed command; bad input and solver failures propagate to :func:`main` as exceptions."""
     if args.command == "doctor":
         return doctor()
     if args.command in ("sweep", "status", "collect"):
-        try:
-            return _sweep(args)
-        except CaseError as exc:
-            print(f"pwf: {args.sweep}: {exc}", file=sys.stderr)
-            return 2
+        return _sweep(args)
     if args.command in ("compare", "diagnose", "calibrate", "synth"):
-        from proppant_wf.chain.dem import SolverError
+        return _evidence(args)
+    case = load(args.case)
+    from proppant_wf import mechanisms
 
-        try:
-            return _evidence(args)
-        except CaseError as exc:
-            print(f"pwf: {getattr(args, 'study', None) or args.out}: {exc}", file=sys.stderr)
-            return 2
-        except SolverError as exc:
-            print(f"pwf: {exc}", file=sys.stderr)
-            return 1
-    try:
-        case = load(args.case)
-        from proppant_wf import mechanisms
-
-        mechanisms.resolve(case)  # the mechanisms section is validated by the plugins that own it
-    except CaseError as exc:
-        print(f"pwf: {args.case}: {exc}", file=sys.stderr)
-        return 2
+    mechanisms.resolve(case)  # the mechanisms section is validated by the plugins that own it
     if args.command == "check":
         print(f"{args.case}: valid case '{case.name}'")
         return 0
     return _run(case, args)
+
+
+def _subject(args: argparse.Namespace) -> Path:
+    """The file that a bad-input message names: the case, sweep or study (``synth``: the folder it writes)."""
+    for name in ("case", "sweep", "study"):
+        if getattr(args, name, None) is not None:
+            return getattr(args, name)
+    return args.out
 
 
 def _evidence(args) -> int:
@@ -217,16 +248,13 @@ def _sweep(args) -> int:
     return 1 if failed else 0
 
 
-def _run(case, args) -> int:
-    from proppant_wf.chain.dem import SolverError
+def _run(case, args: argparse.Namespace) -> int:
+    """``pwf run``: the case through the solver chain; a solver's failure reaches :func:`main` (exit 1)."""
     from proppant_wf.workflow.pipeline import Progress, run
 
     out = args.out or Path("runs") / case.name
-    try:
-        result = run(case, out, Progress(quiet=args.quiet))
-    except SolverError as exc:
-        print(f"pwf: {exc}", file=sys.stderr)
-        return 1
+    result = run(case, out, Progress(quiet=args.quiet), stage_store=args.stage_store,
+                 fast_only_mechanisms=args.fast_only_mechanisms)
     if not args.quiet:
         print((result.workspace.root / "results.csv").read_text(), end="")
     return 0

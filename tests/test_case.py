@@ -1,3 +1,4 @@
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -6,7 +7,7 @@ import pytest
 import yaml
 
 from proppant_wf import case as case_mod
-from proppant_wf.case import CaseError, materials
+from proppant_wf.case import CaseError, materials, resources
 
 CASES = Path(__file__).resolve().parent.parent / "cases"
 
@@ -88,3 +89,213 @@ def test_shipped_cases_are_valid():
     assert files
     for f in files:
         case_mod.load(f)
+
+
+# --- the flow section, every section up front, resources ---------------------------------------------------
+
+def _pwf(*args, env=None):
+    import os
+
+    return subprocess.run([sys.executable, "-m", "proppant_wf.cli", *map(str, args)], capture_output=True,
+                          text=True, env=None if env is None else {**os.environ, **env})
+
+
+@pytest.mark.parametrize("flow, field, says", [
+    ({"voxel": "-3 mm"}, "flow.voxel", "allowed 0.005 mm to 0.2 mm"),
+    ({"voxel": "banana"}, "flow.voxel", "not a quantity"),
+    ({"voxel": 0.04}, "flow.voxel", "has no unit"),
+    ({"voxel": ["0.04 mm"]}, "flow.voxel", "not a quantity"),
+    ({"backend": "lattice"}, "flow.backend", "allowed: lbm, openfoam, both"),
+    ({"backend": ["lbm"]}, "flow.backend", "allowed: lbm, openfoam, both"),
+    ({"colour": "red"}, "flow.colour", "unknown field"),
+    ({"enabled": "yes"}, "flow.enabled", "true or false"),
+    ({"max_steps": 1.5}, "flow.max_steps", "not an integer"),
+    ({"max_steps": [1000]}, "flow.max_steps", "not an integer"),
+    ({"tolerance": "small"}, "flow.tolerance", "not a number"),
+    ({"threads": 0}, "flow.threads", "allowed 1 to 1024"),
+    ({"directions": "x"}, "flow.directions", "list of 'x' and/or 'y'"),
+    ({"directions": ["x", "x"]}, "flow.directions", "each once"),
+    ({"viscosity": "1 kPa"}, "flow.viscosity", "not a viscosity unit"),
+    ({"dtype": "float16"}, "flow.dtype", "allowed: float32, float64"),
+])
+def test_pwf_check_refuses_each_invalid_flow_value_in_one_line(tmp_path, flow, field, says):
+    path = tmp_path / "case.yaml"
+    path.write_text(yaml.safe_dump({"flow": flow}))
+    proc = _pwf("check", path)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert f": {field}:" in lines[0] and says in lines[0], lines[0]
+    assert proc.stdout == ""
+
+
+def test_a_flow_section_that_is_not_a_mapping_is_refused(tmp_path):
+    path = tmp_path / "case.yaml"
+    path.write_text("flow: [lbm]\n")
+    proc = _pwf("check", path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and ": flow: must be a mapping" in proc.stderr
+
+
+def test_pwf_run_refuses_a_bad_flow_value_before_anything_runs(tmp_path):
+    path = tmp_path / "case.yaml"
+    path.write_text(yaml.safe_dump({"flow": {"voxel": "banana"}}))
+    out = tmp_path / "run"
+    proc = _pwf("run", path, "--out", out)
+    assert proc.returncode == 2 and "flow.voxel" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not out.exists()  # no pack, no DEM: the flow section used to be read only after them
+
+
+def test_flow_section_becomes_si_controls():
+    flow = case_mod.from_dict({"flow": {"backend": "both", "voxel": "20 um", "viscosity": "2 cP", "threads": 3,
+                                        "directions": ["y"], "dtype": "float32", "enabled": False}}).flow
+    assert isinstance(flow, case_mod.Flow)
+    assert flow.backends == ("lbm", "openfoam") and flow.voxel == pytest.approx(20e-6)
+    assert flow.viscosity == pytest.approx(2e-3) and flow.threads == 3 and flow.directions == ("y",)
+    assert flow.dtype == "float32" and flow.enabled is False
+    from proppant_wf.chain.flow import stage
+
+    case = case_mod.from_dict({"flow": {"voxel": "0.03 mm"}})
+    assert stage.controls(case) is case.flow and stage.FlowControls is case_mod.Flow
+
+
+def test_default_flow_controls_and_flow_section_are_unchanged():
+    """The flow stage hashes asdict(controls): the default case's flow stages keep their hashes."""
+    case = case_mod.from_dict({})
+    assert dataclasses.asdict(case.flow) == {
+        "enabled": True, "backends": ("lbm",), "voxel": 0.04e-3, "directions": ("x", "y"), "dtype": "float64",
+        "tolerance": 1e-5, "max_steps": 200_000, "warm_start": True, "viscosity": 1e-3, "fit_voxel": True,
+        "threads": None, "target": "auto", "extra": {}}
+    assert case.section("flow") == {}
+    written = {"voxel": "0.02 mm", "directions": ["x"]}
+    assert case_mod.from_dict({"flow": written}).section("flow") == written  # as written, as before
+
+
+def test_mechanisms_are_validated_with_the_case():
+    with pytest.raises(CaseError) as err:
+        case_mod.from_dict({"mechanisms": {"crushing": {"strength": "1 Pa"}}})
+    assert str(err.value).startswith("mechanisms.crushing.strength:") and "out of range" in str(err.value)
+    with pytest.raises(CaseError, match=r"^mechanisms\.warp: unknown mechanism"):
+        case_mod.from_dict({"mechanisms": {"warp": {}}})
+
+
+def test_sweeps_inherit_the_flow_checks(tmp_path):
+    from proppant_wf.hpc import sweep
+
+    path = tmp_path / "sweep.yaml"
+    path.write_text(yaml.safe_dump({"name": "s", "base": {}, "grid": {"flow.voxel": ["0.04 mm", "-3 mm"]}}))
+    with pytest.raises(CaseError) as err:
+        sweep.load(path)
+    assert "point 1" in str(err.value) and "flow.voxel: '-3 mm' is out of range" in str(err.value)
+
+
+def test_check_range_gives_the_standard_line():
+    assert case_mod.check_range(2e-3, "plates.thickness", 0.5e-3, 0.1, "mm", "length") == 2e-3
+    with pytest.raises(CaseError) as err:
+        case_mod.check_range(-3e-3, "flow.voxel", 5e-6, 0.2e-3, "mm", "length", given="-3 mm")
+    assert str(err.value) == "flow.voxel: '-3 mm' is out of range; allowed 0.005 mm to 0.2 mm"
+    with pytest.raises(CaseError) as err:
+        case_mod.check_range(5e7, "rock.cohesion", 0.0, 1e6, "MPa", "pressure")
+    assert str(err.value) == "rock.cohesion: '50 MPa' is out of range; allowed 0 MPa to 1 MPa"
+    with pytest.raises(CaseError) as err:
+        case_mod.check_range(0, "dem.seed", 1, 2**31 - 1)
+    assert str(err.value) == "dem.seed: 0 is out of range; allowed 1 to 2147483647"
+    with pytest.raises(CaseError, match="is out of range; allowed 0 to 1$"):
+        case_mod.check_range(float("nan"), "concentration.coverage", 0.0, 1.0)
+
+
+def test_pwf_check_refuses_a_grid_beyond_the_machine_with_estimate_and_limit(tmp_path):
+    path = tmp_path / "big.yaml"
+    path.write_text(yaml.safe_dump({"plates": {"length_x": "200 mm", "length_y": "200 mm"},
+                                    "coupling": {"enabled": False}, "flow": {"voxel": "0.005 mm"}}))
+    proc = _pwf("check", path)
+    assert proc.returncode == 2
+    (line,) = proc.stderr.strip().splitlines()
+    assert "flow.voxel: 0.005 mm needs ~" in line and "TiB for the float64 lattice-Boltzmann grid" in line
+    assert "(40000 x 40000 x " in line and "this machine has " in line and "GiB" in line
+
+
+def test_the_stated_memory_decides(tmp_path):
+    path = tmp_path / "default.yaml"
+    path.write_text(yaml.safe_dump({"flow": {"backend": "both"}}))
+    est = resources.estimate(case_mod.load(path))
+    assert 2**30 < est.openfoam_bytes < 3 * 2**30 and est.lattice_boltzmann_bytes < 2**30
+    proc = _pwf("check", path, env={resources.MEMORY_ENV: "3"})
+    assert proc.returncode == 0, proc.stderr
+    proc = _pwf("check", path, env={resources.MEMORY_ENV: "1"})
+    assert proc.returncode == 2
+    (line,) = proc.stderr.strip().splitlines()
+    assert f"for the OpenFOAM mesh ({' x '.join(map(str, est.grid))} cells on 10 mm x 10 mm plates)" in line
+    assert line.endswith(f"; {resources.MEMORY_ENV} allows 1 GiB")
+    assert f"needs ~{resources.format_bytes(est.openfoam_bytes)} for" in line
+    proc = _pwf("check", path, env={resources.MEMORY_ENV: "lots"})
+    assert proc.returncode == 2 and f"{resources.MEMORY_ENV}: 'lots'" in proc.stderr
+
+
+def test_machine_memory_is_read_from_meminfo(tmp_path, monkeypatch):
+    monkeypatch.delenv(resources.MEMORY_ENV, raising=False)
+    meminfo = tmp_path / "meminfo"
+    meminfo.write_text("MemTotal:        1048576 kB\nMemFree:          1000 kB\n")
+    monkeypatch.setattr(resources, "MEMINFO", meminfo)
+    assert resources.machine_memory() == (2.0**30, "this machine has 1 GiB")
+    with pytest.raises(CaseError, match=r"^flow\.voxel: 0\.04 mm needs ~.* this machine has 1 GiB$"):
+        case_mod.from_dict({"flow": {"backend": "openfoam"}})  # ~2 GiB of OpenFOAM mesh
+    monkeypatch.setattr(resources, "MEMINFO", tmp_path / "missing")
+    memory, where = resources.machine_memory()
+    assert memory == resources.MEMORY_FALLBACK and "24 GiB (assumed" in where
+
+
+def test_grain_count_beyond_the_limit_is_refused():
+    data = {"plates": {"length_x": "200 mm", "length_y": "200 mm"}, "proppant": {"type": "sand", "sieve": "100"},
+            "concentration": {"layers": 3}, "coupling": {"enabled": False}}
+    with pytest.raises(CaseError) as err:
+        case_mod.from_dict(data)
+    text = str(err.value)
+    assert text.startswith("concentration.layers: 3 layer(s) of 0.105-0.21 mm grains on 200 mm x 200 mm plates")
+    assert f"the limit is {resources.MAX_GRAINS:,}" in text and "MAX_GRAINS" in text
+    grains = int(text.split("is ~")[1].split(" grains")[0].replace(",", ""))
+    assert grains > resources.MAX_GRAINS
+
+
+def test_grain_estimate_matches_the_pack_builder():
+    import numpy as np
+
+    from proppant_wf.chain import pack
+
+    for data in ({}, {"concentration": {"layers": 3}}, {"concentration": {"areal_density": "2 lb/ft2"}},
+                 {"proppant": {"type": "sand", "sieve": "40/70"}}):
+        case = case_mod.from_dict(data)
+        built = pack.grain_count(case, np.random.default_rng(case.dem.seed)).size
+        assert resources.estimate(case).grains == pytest.approx(built, rel=0.03), data
+
+
+def test_wall_triangles_and_the_rock_solver_are_checked():
+    big = {"plates": {"length_x": "200 mm", "length_y": "200 mm"}, "flow": {"enabled": False}}
+    with pytest.raises(CaseError) as err:
+        case_mod.from_dict(big)  # coupled: one Voronoi fan per grain on each face
+    assert str(err.value).startswith("coupling.enabled: the deformed faces of ~")
+    assert f"wall triangles; the limit is {resources.MAX_WALL_TRIANGLES:,}" in str(err.value)
+    with pytest.raises(CaseError) as err:
+        case_mod.from_dict({"coupling": {"cells": [200, 200, 200]}})
+    text = str(err.value)
+    assert text.startswith("coupling.cells: 200 x 200 x 200 rock cells (24,361,803 dofs) need ~")
+    assert "for the rock plate's direct solver (MUMPS LU); this machine has" in text
+    paper = resources.estimate(case_mod.from_dict({}))
+    assert paper.rock_cells == (30, 30, 15) and paper.rock_bytes < 1.0 * 2**30  # measured 0.83 GB
+
+
+def _case_files():
+    files = []
+    for path in sorted(CASES.glob("**/*.yaml")):
+        data = yaml.safe_load(path.read_text())
+        if isinstance(data, dict) and set(data) <= case_mod._TOP_KEYS:  # studies and sweeps have other sections
+            files.append(path)
+    return files
+
+
+def test_pwf_check_passes_every_shipped_case():
+    files = _case_files()
+    assert len(files) >= 10 and CASES / "quick_monolayer.yaml" in files
+    for path in files:
+        proc = _pwf("check", path)
+        assert proc.returncode == 0 and proc.stderr == "", (path, proc.stderr)
+        assert proc.stdout.strip().endswith(f"valid case '{path.stem}'")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from proppant_wf.chain.pore_space import faces as contact_faces
-from proppant_wf.physics import fracture as metrics
+from proppant_wf.physics import hertz, surfaces
 from tests.conftest import small_case
 
 
@@ -35,14 +35,14 @@ def _synthetic_step(tmp_path, case, force=2.0, hat=1e-6):
     np.savez(tmp_path / "kernel.npz", face_x=gx, face_y=gx, depression=depression, xc=centre, yc=centre, a=0.0,
              b=0.0)
     radius = 0.3e-3
-    e_star = metrics.effective_modulus(case.proppant.youngs_modulus, case.proppant.poisson_ratio,
-                                       case.rock.youngs_modulus, case.rock.poisson_ratio)
-    share = metrics.plate_share(case.proppant.youngs_modulus, case.proppant.poisson_ratio,
-                                case.rock.youngs_modulus, case.rock.poisson_ratio)
-    plate_hertz = share * metrics.hertz_approach(force, radius, e_star)
+    e_star = hertz.effective_modulus(case.proppant.youngs_modulus, case.proppant.poisson_ratio,
+                                     case.rock.youngs_modulus, case.rock.poisson_ratio)
+    share = hertz.plate_share(case.proppant.youngs_modulus, case.proppant.poisson_ratio,
+                              case.rock.youngs_modulus, case.rock.poisson_ratio)
+    plate_hertz = share * hertz.hertz_approach(force, radius, e_star)
     face_u = np.zeros((n + 1, n + 1, 3))
     face_u[:, :, 2] = -force * depression
-    mean = float(metrics.face_mean(gx, gx, face_u[:, :, 2]))
+    mean = float(surfaces.face_mean(gx, gx, face_u[:, :, 2]))
     fields = {"face_x": gx, "face_y": gx}
     for plate in ("bottom", "top"):
         fields |= {f"{plate}_face_u": face_u, f"{plate}_contact_xy": np.array([[centre, centre]]),
@@ -51,7 +51,7 @@ def _synthetic_step(tmp_path, case, force=2.0, hat=1e-6):
                    f"{plate}_mean_uz": np.float64(mean)}
     np.savez(tmp_path / "coupling.npz", **fields)
     np.savez(tmp_path / "dem.npz", radius=np.array([radius]), bottom_z=0.0, top_z=0.7e-3)
-    a = float(metrics.hertz_radius(force, radius, e_star))
+    a = float(hertz.hertz_radius(force, radius, e_star))
     return centre, mean, plate_hertz, a, cell
 
 

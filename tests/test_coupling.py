@@ -18,7 +18,7 @@ import pytest
 from proppant_wf import case as case_mod
 from proppant_wf.chain import coupling, dem
 from proppant_wf.chain.pack import Pack
-from proppant_wf.physics import fracture as metrics
+from proppant_wf.physics.hertz import effective_modulus, hertz_approach
 from proppant_wf.workflow import pipeline
 from tests.conftest import small_case
 
@@ -198,7 +198,7 @@ def test_square_array_between_elastic_plates_matches_the_analytic_reference(tmp_
     assert info["held"] and info["coupling_converged"]
     grain, rock, h = case.proppant, case.rock, case.plates.thickness
     force = p * spacing**2
-    hertz = float(metrics.hertz_approach(force, diameter / 2, metrics.effective_modulus(
+    hertz = float(hertz_approach(force, diameter / 2, effective_modulus(
         grain.youngs_modulus, grain.poisson_ratio, rock.youngs_modulus, rock.poisson_ratio)))
     nu = rock.poisson_ratio
     body = (1 + nu) * (1 - 2 * nu) / (1 - nu) * p * h / rock.youngs_modulus

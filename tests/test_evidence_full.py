@@ -24,6 +24,7 @@ from proppant_wf import cli
 from proppant_wf import mechanisms as mech_mod
 from proppant_wf.evidence import calibrate, diagnose, full, measurements, synth
 from proppant_wf.models import fast
+from proppant_wf.results.summary import RunSummary
 
 MPA = 1e6
 
@@ -158,15 +159,15 @@ class FastChain(full.ChainPredictor):
     conditions, the free scales, the measured pressures) shows in its predictions as it would in the chain's.
     """
 
-    def run_case(self, case, out):
+    def run_case(self, case, out, mechanisms=None):
         self.cases.append(case)
         pred = fast.predict(case, case.closure_pressures)
-        rows = [{"closure_pressure_MPa": p / 1e6, "width_mm": w * 1e3, "initial_width_mm": pred.initial_width * 1e3,
-                 "conductivity_mD_ft": k / full.MDFT, "embedment_depth_mm": 2e3 * e, "porosity": phi,
-                 "quasi_static": True, "coupling_converged": True}
-                for p, w, k, e, phi in zip(pred.pressure, pred.width, pred.conductivity, pred.embedment,
-                                           pred.porosity, strict=True)]
-        return rows, False, False, True
+        n = pred.pressure.size
+        summary = RunSummary.filled(case.name, pred.pressure, coupled=False, has_flow=True, aperture=pred.width,
+                                    initial_aperture=np.full(n, pred.initial_width), conductivity=pred.conductivity,
+                                    embedment_depth=pred.embedment_depth, porosity=pred.porosity,
+                                    quasi_static=np.ones(n, dtype=bool), coupling_converged=np.ones(n, dtype=bool))
+        return summary, False
 
 
 def test_diagnose_full_confirms_softening_and_says_crushing_is_fast_model_only(six_series, tmp_path, monkeypatch):

@@ -88,7 +88,7 @@ def test_crushing_replaces_a_grain_by_four_fragments_of_equal_volume():
     params = m.defaults()
     particles = {"centers": np.zeros((2, 3)), "radii": np.array([0.3e-3, 0.3e-3]),
                  "stress": np.array([1e9, 1e6]), "proppant": "sand"}
-    out = m.between_increments(particles, params)
+    out = m.replace_crushed(particles, params)
     assert out["radii"].size == 5 and out["crushed"] == 1
     frag = np.sort(out["radii"][1:])
     assert frag == pytest.approx(1.4559 * 0.3e-3 * np.array([0.33, 0.33, 0.5, 0.5]))
@@ -105,5 +105,5 @@ def test_softening_material_hook_lowers_the_rock_modulus_with_soak_time():
 
 def test_roughness_plate_hook_roughens_the_faces():
     m = mech_mod.get("roughness")
-    h = m.plate_geometry(np.zeros((32, 32)), {"amplitude": 20e-6})
+    h = m.rough_heights(np.zeros((32, 32)), {"amplitude": 20e-6})
     assert 10e-6 < h.std() < 30e-6

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from proppant_wf.physics import fracture as metrics
+from proppant_wf.physics import hertz, surfaces
 
 L = 9e-3
 GRID = np.linspace(0.0, L, 37)  # 36 cells: 12 per block, block boundaries on nodes
@@ -16,11 +17,11 @@ def test_face_mean_is_exact_for_bilinear_fields():
     xx, yy = np.meshgrid(x, y)
     field = 1.0 + 2.0 * xx - 0.5 * yy + 0.25 * xx * yy
     # exact mean over [0, 2] x [0, 3]: 1 + 2*1 - 0.5*1.5 + 0.25*1*1.5
-    assert metrics.face_mean(x, y, field) == pytest.approx(1.0 + 2.0 - 0.75 + 0.375, rel=1e-14)
+    assert surfaces.face_mean(x, y, field) == pytest.approx(1.0 + 2.0 - 0.75 + 0.375, rel=1e-14)
 
 
 def test_flat_surface_has_no_roughness():
-    r = metrics.roughness(GRID, GRID, np.full((37, 37), -3e-6))
+    r = surfaces.roughness(GRID, GRID, np.full((37, 37), -3e-6))
     assert r.rp == r.rv == r.ra == 0.0 and r.mean_line == pytest.approx(-3e-6)
 
 
@@ -34,7 +35,7 @@ def test_one_peak_and_one_valley_per_block():
             uz[12 * j + 3, 12 * i + 4] = peaks[j, i]
             uz[12 * j + 8, 12 * i + 7] = -valleys[j, i]
             uz[12 * j + 9, 12 * i + 2] = -0.5 * valleys[j, i]  # a smaller valley in the same block: not counted
-    r = metrics.roughness(GRID, GRID, uz, mean_line=0.0)
+    r = surfaces.roughness(GRID, GRID, uz, mean_line=0.0)
     assert r.rp == pytest.approx(peaks.mean(), rel=1e-12)
     assert r.rv == pytest.approx(valleys.mean(), rel=1e-12)
     assert r.ra == pytest.approx(0.5 * (peaks.mean() + valleys.mean()), rel=1e-12)
@@ -44,7 +45,7 @@ def test_one_peak_and_one_valley_per_block():
 def test_a_block_without_valleys_counts_zero():
     uz = np.zeros((37, 37))
     uz[5, 5] = -6e-6  # a valley in block (0, 0) only
-    r = metrics.roughness(GRID, GRID, uz, mean_line=0.0)
+    r = surfaces.roughness(GRID, GRID, uz, mean_line=0.0)
     assert r.rv == pytest.approx(6e-6 / 9) and r.rp == 0.0
 
 
@@ -52,8 +53,8 @@ def test_the_default_mean_line_ignores_a_uniform_compression():
     """A uniform offset (the plate body's compression) moves the mean line with it: Ra is unchanged."""
     xx, yy = np.meshgrid(GRID, GRID)
     dimples = -4e-6 * np.exp(-((xx % 3e-3 - 1.5e-3) ** 2 + (yy % 3e-3 - 1.5e-3) ** 2) / (0.3e-3) ** 2)
-    a = metrics.roughness(GRID, GRID, dimples)
-    b = metrics.roughness(GRID, GRID, dimples - 50e-6)
+    a = surfaces.roughness(GRID, GRID, dimples)
+    b = surfaces.roughness(GRID, GRID, dimples - 50e-6)
     assert a.ra > 0 and b.ra == pytest.approx(a.ra, rel=1e-9) and b.mean_line == pytest.approx(a.mean_line - 50e-6)
     # one dimple per block centred in it: every block has the same peak and valley
     assert np.allclose(a.valleys, a.valleys[0, 0], rtol=1e-9) and np.allclose(a.peaks, a.peaks[0, 0], rtol=1e-9)
@@ -64,18 +65,18 @@ def test_contact_points_join_their_blocks_but_not_the_mean_line():
     uz = np.zeros((37, 37))
     points = np.array([[1.0e-3, 1.0e-3], [L / 3, 0.5e-3], [L, L]])  # block (0,0); x on a boundary -> block 1; corner
     values = np.array([-9e-6, -3e-6, -6e-6])
-    r = metrics.roughness(GRID, GRID, uz, points, values)
+    r = surfaces.roughness(GRID, GRID, uz, points, values)
     assert r.mean_line == 0.0
     assert r.valleys[0, 0] == pytest.approx(9e-6) and r.valleys[0, 1] == pytest.approx(3e-6)
     assert r.valleys[2, 2] == pytest.approx(6e-6) and r.rv == pytest.approx(18e-6 / 9)
 
 
 def test_block_index_and_shape_checks():
-    assert metrics.block_index(np.array([0.0, 2.999, 3.0, 6.0, 9.0]), 0.0, 9.0, 3).tolist() == [0, 0, 1, 2, 2]
+    assert surfaces.block_index(np.array([0.0, 2.999, 3.0, 6.0, 9.0]), 0.0, 9.0, 3).tolist() == [0, 0, 1, 2, 2]
     with pytest.raises(ValueError, match="shape"):
-        metrics.roughness(GRID, GRID[:10], np.zeros((37, 37)))
+        surfaces.roughness(GRID, GRID[:10], np.zeros((37, 37)))
     with pytest.raises(ValueError, match="values"):
-        metrics.roughness(GRID, GRID, np.zeros((37, 37)), np.zeros((2, 2)), np.zeros(3))
+        surfaces.roughness(GRID, GRID, np.zeros((37, 37)), np.zeros((2, 2)), np.zeros(3))
 
 
 def test_widths_and_embedment_definitions():
@@ -89,13 +90,13 @@ def test_widths_and_embedment_definitions():
 
 
 def test_hertz_helpers():
-    e_star = metrics.effective_modulus(60e9, 0.25, 20e9, 0.25)
+    e_star = hertz.effective_modulus(60e9, 0.25, 20e9, 0.25)
     assert e_star == pytest.approx(16e9)
-    delta = metrics.hertz_approach(np.array([10.0]), np.array([0.3e-3]), e_star)
-    a = metrics.hertz_radius(np.array([10.0]), np.array([0.3e-3]), e_star)
+    delta = hertz.hertz_approach(np.array([10.0]), np.array([0.3e-3]), e_star)
+    a = hertz.hertz_radius(np.array([10.0]), np.array([0.3e-3]), e_star)
     assert a[0] ** 2 == pytest.approx(0.3e-3 * delta[0], rel=1e-12)  # a^2 = R delta
     # F = 4/3 E* sqrt(R) delta^1.5
     assert 4.0 / 3.0 * e_star * np.sqrt(0.3e-3) * delta[0] ** 1.5 == pytest.approx(10.0, rel=1e-12)
-    assert metrics.plate_share(20e9, 0.25, 20e9, 0.25) == pytest.approx(0.5)
-    assert metrics.plate_share(60e9, 0.25, 20e9, 0.25) == pytest.approx(0.75)
-    assert metrics.hertz_approach(np.array([-1.0]), np.array([1e-3]), e_star)[0] == 0.0
+    assert hertz.plate_share(20e9, 0.25, 20e9, 0.25) == pytest.approx(0.5)
+    assert hertz.plate_share(60e9, 0.25, 20e9, 0.25) == pytest.approx(0.75)
+    assert hertz.hertz_approach(np.array([-1.0]), np.array([1e-3]), e_star)[0] == 0.0

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from proppant_wf.chain import rock
+from proppant_wf.physics.surfaces import face_mean
 
 LX, LY, H = 10e-3, 10e-3, 5e-3  # m, the paper's plate
 E, NU = 20e9, 0.25  # Pa, Table 2 sandstone after 2 hours in DI water
@@ -56,7 +57,7 @@ def _random_contacts(seed: int = 7, n: int = 60) -> dict:
 
 
 def _face_mean_uz(out: dict) -> float:
-    return rock.trapezoid_mean(out["face_x"], out["face_y"], out["face_u"][:, :, 2])
+    return face_mean(out["face_x"], out["face_y"], out["face_u"][:, :, 2])
 
 
 @pytest.fixture(scope="module")

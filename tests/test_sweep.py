@@ -3,12 +3,20 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 import yaml
 
 from proppant_wf.case import CaseError
-from proppant_wf.hpc import executors, sweep
+from proppant_wf.hpc import executors, sweep, task
+from proppant_wf.workflow.workspace import Workspace
 
 BASE = {
     "proppant": {"type": "ceramic", "sieve": "20/40"},
@@ -92,3 +100,120 @@ def test_local_pool_runs_points_collects_and_reruns_only_failures(tmp_path):
     with h5py.File(root / "collected.h5") as h5:
         assert sorted(h5["width_mm"][()]) == sorted(float(r["width_mm"]) for r in rows)
     assert (root / "collected_rock_youngs_modulus.png").stat().st_size > 0 and len(files) == 3
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the stage store the points of a sweep share
+# ------------------------------------------------------------------------------------------------------------
+
+
+def _slow_stage(run_dir: Path, store: Path, counter: Path, seconds: float) -> None:
+    """Ask for one stage whose computation appends a line to ``counter`` and takes ``seconds``; exit code 0
+    when it was computed here, 3 when it was found done."""
+
+    def compute(directory: Path) -> dict[str, int]:
+        with open(counter, "a") as fh:
+            fh.write(f"{os.getpid()}\n")
+        time.sleep(seconds)
+        (directory / "out.txt").write_text("result")
+        return {"pid": os.getpid()}
+
+    record = Workspace(run_dir, store=store).stage("pack", {"x": 1}, [], compute, ["out.txt"])
+    os._exit(3 if record.cached else 0)
+
+
+def test_two_processes_asking_for_one_stage_compute_it_once(tmp_path):
+    fork = multiprocessing.get_context("fork")
+    counter = tmp_path / "computed.txt"
+    procs = [fork.Process(target=_slow_stage, args=(tmp_path / f"run{i}", tmp_path / "store", counter, 0.5))
+             for i in range(2)]
+    for proc in procs:
+        proc.start()
+    for proc in procs:
+        proc.join(30)
+    assert sorted(proc.exitcode for proc in procs) == [0, 3]
+    assert len(counter.read_text().splitlines()) == 1
+    (folder,) = [d for d in (tmp_path / "store").iterdir() if d.is_dir()]
+    for i in range(2):  # each run's stages/ links into the store, relative, so the sweep folder can move
+        view = tmp_path / f"run{i}" / "stages" / folder.name
+        assert view.is_symlink() and not os.readlink(view).startswith("/")
+        assert view.resolve() == folder.resolve() and (view / "out.txt").read_text() == "result"
+
+
+def test_a_killed_holder_does_not_keep_the_stage_locked(tmp_path):
+    fork = multiprocessing.get_context("fork")
+    counter = tmp_path / "computed.txt"
+    holder = fork.Process(target=_slow_stage, args=(tmp_path / "run0", tmp_path / "store", counter, 60.0))
+    holder.start()
+    deadline = time.time() + 20
+    while not counter.exists() and time.time() < deadline:
+        time.sleep(0.02)
+    os.kill(holder.pid, signal.SIGKILL)
+    holder.join(10)
+    start = time.time()
+    waiter = fork.Process(target=_slow_stage, args=(tmp_path / "run1", tmp_path / "store", counter, 0.0))
+    waiter.start()
+    waiter.join(20)
+    assert waiter.exitcode == 0 and time.time() - start < 10  # the partial attempt is redone, not waited on
+    assert len(counter.read_text().splitlines()) == 2
+
+
+def test_a_run_of_its_own_keeps_its_stage_folders(tmp_path):
+    ws = Workspace(tmp_path / "run")
+    record = ws.stage("pack", {"x": 1}, [], lambda d: (d / "out.txt").write_text("r") and None, ["out.txt"])
+    assert record.directory.parent == tmp_path / "run" / "stages" and not record.directory.is_symlink()
+    assert not ws.shared and ws.nested_store("coupling") is None
+    shared = Workspace(tmp_path / "point", store=tmp_path / "store")
+    assert shared.nested_store("coupling") == tmp_path / "store" / "coupling"
+
+
+def test_every_point_runs_with_the_sweeps_stage_store(tmp_path):
+    point = tmp_path / "sw" / "points" / "sw-000"
+    command = task.run_command(point)
+    assert command[-2:] == ["--stage-store", str(tmp_path / "sw" / "stages")]
+    assert "--stage-store" not in task.run_command(tmp_path / "elsewhere")
+
+
+VOXEL_BASE = {
+    "proppant": {"type": "ceramic", "sieve": "20/40"},
+    "rock": "sandstone_2h",
+    "plates": {"length_x": "2.4 mm", "length_y": "2.4 mm", "thickness": "5 mm"},
+    "closure_pressures": ["6.9 MPa"],
+    "coupling": {"enabled": False},
+    "flow": {"directions": ["x"], "threads": 1},
+}
+
+
+def _stage_hashes(run_dir: Path) -> dict[str, dict[str, str]]:
+    """Stage folder name -> its outputs' hashes, as the run directory shows them."""
+    return {d.name: json.loads((d / "done.json").read_text())["outputs"] for d in (run_dir / "stages").iterdir()
+            if d.is_dir()}
+
+
+@pytest.mark.solver
+@pytest.mark.slow
+def test_a_voxel_sweep_computes_pack_and_dem_once(tmp_path):
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump(VOXEL_BASE))
+    (tmp_path / "sweep.yaml").write_text(yaml.safe_dump(
+        {"name": "vox", "base": "base.yaml", "grid": {"flow.voxel": ["0.1 mm", "0.12 mm", "0.15 mm"]}}))
+    root = tmp_path / "sweep-run"
+    dirs = executors.prepare(sweep.load(tmp_path / "sweep.yaml"), root)
+    assert executors.LocalExecutor(jobs=3).submit(dirs) == [0, 0, 0]
+    store = root / "stages"
+    counts = {stage: len(list(store.glob(f"{stage}-*/done.json"))) for stage in ("pack", "dem-seating", "dem-p1",
+                                                                               "flow-p1")}
+    assert counts == {"pack": 1, "dem-seating": 1, "dem-p1": 1, "flow-p1": 3}
+    logs = [(d / "task.log").read_text() for d in dirs]
+    assert sum(log.count("dem 1/1 6.9 MPa (1001 psi): cached") for log in logs) == 2  # computed by one point only
+    # a point's results are those of a run of its own (same stage hashes, same table)
+    alone = tmp_path / "alone"
+    proc = subprocess.run([sys.executable, "-m", "proppant_wf.cli", "run", str(dirs[2] / "case.yaml"), "--out",
+                           str(alone), "--quiet"], capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    shared, own = _stage_hashes(dirs[2] / "run"), _stage_hashes(alone)
+    assert shared.keys() == own.keys()  # the same stage keys: same inputs and same upstream output hashes
+    for name in shared:  # flow.json records the solver's wall time: its bytes differ from run to run
+        assert {f: h for f, h in shared[name].items() if f != "flow.json"} == \
+               {f: h for f, h in own[name].items() if f != "flow.json"}
+    assert (dirs[2] / "run" / "results.csv").read_text() == (alone / "results.csv").read_text()
+    assert not any(p.is_symlink() for p in (alone / "stages").iterdir())

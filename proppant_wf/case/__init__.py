@@ -2,7 +2,11 @@
 
 Every quantity in a case file carries its unit (``41.4 MPa``, ``6000 psi``, ``2 lb/ft2``). Every
 invalid value is refused before any solver starts, with one line that names the field, the value and
-the allowed range (:class:`CaseError`).
+the allowed range (:class:`CaseError`, through :func:`check_range`). :func:`from_dict` validates every
+section (``flow:`` included; ``mechanisms:`` by the plugins that own its parameters) and then the case's
+resources (:mod:`proppant_wf.case.resources`: grain count, wall triangles, flow-grid memory), so that
+``pwf check``, ``pwf run``, sweeps and studies, which all build their cases through it, refuse the same
+cases up front.
 """
 
 from __future__ import annotations
@@ -15,11 +19,9 @@ from typing import Any
 
 import yaml
 
-from proppant_wf.case import materials, units
-
-
-class CaseError(ValueError):
-    """An invalid case: the message is one line naming the field, the value and what is allowed."""
+from proppant_wf.case import materials, resources, units
+from proppant_wf.chain.rock import DEFAULT_SUPPORT, SUPPORTS  # the FE plate's supports: one definition
+from proppant_wf.errors import CaseError  # defined in the one error tree (proppant_wf/errors.py), exported here
 
 
 @dataclass(frozen=True)
@@ -59,7 +61,6 @@ class DemControls:
     seed: int = 1
 
 
-SUPPORTS = ("confined", "free_sides")
 # the paper's rock mesh: 30 x 30 x 15 hexahedra on a 10 x 10 x 5 mm plate, i.e. cells of 1/3 mm
 PAPER_CELL = 10e-3 / 30
 
@@ -73,7 +74,7 @@ class Coupling:
     max_iterations: int = 12  # per closure pressure; reaching it is reported, never hidden
     cells: tuple[int, int, int] | None = None  # None: the paper's cell size (30 x 30 x 15 on 10 x 10 x 5 mm)
     grading: float = 1.0  # rock mesh z-grading toward the contact face (1 = uniform)
-    support: str = "confined"  # far face held; sides on rollers ("confined") or traction free ("free_sides")
+    support: str = DEFAULT_SUPPORT  # far face held; sides on rollers ("confined") or traction free ("free_sides")
     patch_cells: float = 2.0  # radius of the FE load patch of each contact, in face cells
     relaxation: float = 1.0  # relaxation factor of the first update at each pressure
     acceleration: bool = True  # Aitken's dynamic relaxation of the later updates (docs/coupling.md)
@@ -86,6 +87,37 @@ class Coupling:
             return self.cells
         return tuple(max(4, int(round(length / PAPER_CELL)))  # type: ignore[return-value]
                      for length in (plates.length_x, plates.length_y, plates.thickness))
+
+
+FLOW_BACKENDS = ("lbm", "openfoam")
+FLOW_DIRECTIONS = ("x", "y")
+
+
+@dataclass(frozen=True)
+class Flow:
+    """The permeability stage's controls: the case's ``flow:`` section, validated (SI).
+
+    In the file: ``backend`` (lbm | openfoam | both), ``voxel`` (a length; the paper's is 0.02 mm),
+    ``directions`` (a list of x, y), ``dtype`` (LB: float32 | float64), ``tolerance``, ``max_steps``,
+    ``warm_start``, ``enabled``, ``viscosity``, ``fit_voxel``, ``threads`` (LB OpenMP threads, OpenFOAM MPI
+    processes; not part of the stage's hash: k does not depend on it), ``target`` (LB: auto, cpu, gpu).
+    The flow stage hashes ``dataclasses.asdict`` of this (``threads`` blanked), so its fields and defaults are
+    part of every flow stage's identity.
+    """
+
+    enabled: bool = True
+    backends: tuple[str, ...] = ("lbm",)
+    voxel: float = 0.04e-3  # m; the paper's 0.02 mm quadruples the cost of every voxel count in 2-D
+    directions: tuple[str, ...] = FLOW_DIRECTIONS
+    dtype: str = "float64"
+    tolerance: float = 1e-5
+    max_steps: int = 200_000
+    warm_start: bool = True
+    viscosity: float = 1e-3  # Pa s (water); k does not depend on it in the Darcy regime
+    fit_voxel: bool = True  # adjust the voxel (<= 5 %) so that both faces lie on voxel boundaries
+    threads: int | None = None  # None: every core this process may use
+    target: str = "auto"  # LB: cpu, gpu or auto (the GPU when cupy sees one)
+    extra: dict[str, Any] = field(default_factory=dict)  # always empty; kept because it is in the stage hash
 
 
 @dataclass(frozen=True)
@@ -102,12 +134,19 @@ class Case:
     closure_pressures: tuple[float, ...]
     dem: DemControls
     coupling: Coupling = field(default_factory=Coupling)
-    mechanisms: dict[str, Any] = field(default_factory=dict)
-    flow: dict[str, Any] = field(default_factory=dict)
+    mechanisms: dict[str, Any] = field(default_factory=dict)  # as written; mechanisms.resolve reads it
+    flow: Flow = field(default_factory=Flow)
     source: dict[str, Any] = field(default_factory=dict)  # the YAML as read, for provenance
 
     def section(self, name: str) -> Any:
-        """A section as plain data (for stage hashing)."""
+        """A section as plain data (for stage hashing).
+
+        ``flow`` is the section as the file wrote it, what it has always been here (the flow stage hashes
+        ``dataclasses.asdict(case.flow)`` itself); it comes from :attr:`source`, so a Case changed with
+        ``dataclasses.replace(case, flow=...)`` keeps the section of the file it was read from.
+        """
+        if name == "flow":
+            return _plain(self.source.get("flow") or {})
         return _plain(getattr(self, name))
 
 
@@ -153,7 +192,7 @@ def from_dict(data: dict[str, Any]) -> Case:
     if dem.seating_pressure >= pressures[0]:
         raise CaseError(f"dem.seating_pressure: {dem.seating_pressure / 1e6:g} MPa must be below the first "
                         f"closure pressure ({pressures[0] / 1e6:g} MPa)")
-    return Case(
+    case = Case(
         name=name,
         proppant=proppant,
         size_distribution=distribution,
@@ -165,9 +204,21 @@ def from_dict(data: dict[str, Any]) -> Case:
         dem=dem,
         coupling=_coupling(data.get("coupling", {})),
         mechanisms=_mapping(data.get("mechanisms", {}), "mechanisms"),
-        flow=_mapping(data.get("flow", {}), "flow"),
+        flow=_flow(data.get("flow", {})),
         source=source,
     )
+    _check_mechanisms(case)
+    refusal = resources.refusal(case)
+    if refusal is not None:
+        raise CaseError(refusal)
+    return case
+
+
+def _check_mechanisms(case: Case) -> None:
+    """The ``mechanisms:`` section, validated by the plugins that own its parameters (names, units, ranges)."""
+    from proppant_wf import mechanisms  # imported here: the plugins import this package for its units
+
+    mechanisms.resolve(case)
 
 
 # --- sections ---------------------------------------------------------------------------------------
@@ -379,6 +430,45 @@ def _coupling(value: Any) -> Coupling:
     return dataclasses.replace(Coupling(), **kw)
 
 
+_FLOW_FIELDS = {"enabled", "backend", "voxel", "directions", "dtype", "tolerance", "max_steps", "warm_start",
+                "viscosity", "fit_voxel", "threads", "target"}
+
+
+def _flow(value: Any) -> Flow:
+    """The ``flow:`` section (its fields: :class:`Flow`)."""
+    section = _mapping(value, "flow")
+    _only(section, "flow", _FLOW_FIELDS)
+    kw: dict[str, Any] = {}
+    if "backend" in section:
+        backend = _choice(section["backend"], "flow.backend", (*FLOW_BACKENDS, "both"))
+        kw["backends"] = FLOW_BACKENDS if backend == "both" else (backend,)
+    if "voxel" in section:
+        kw["voxel"] = _quantity(section["voxel"], "length", "flow.voxel", 5e-6, 0.2e-3, "mm")
+    if "directions" in section:
+        dirs = section["directions"]
+        if (not isinstance(dirs, list) or not dirs or len(set(map(repr, dirs))) != len(dirs)
+                or any(not isinstance(d, str) or d not in FLOW_DIRECTIONS for d in dirs)):
+            raise CaseError(f"flow.directions: {dirs!r} must be a list of 'x' and/or 'y' (along the fracture), "
+                            "each once")
+        kw["directions"] = tuple(dirs)
+    if "dtype" in section:
+        kw["dtype"] = _choice(section["dtype"], "flow.dtype", ("float32", "float64"))
+    if "target" in section:
+        kw["target"] = _choice(section["target"], "flow.target", ("auto", "cpu", "gpu"))
+    if "tolerance" in section:
+        kw["tolerance"] = _number(section["tolerance"], "flow.tolerance", 1e-9, 1e-2)
+    if "max_steps" in section:
+        kw["max_steps"] = _integer(section["max_steps"], "flow.max_steps", 100, 10_000_000)
+    if "threads" in section:
+        kw["threads"] = _integer(section["threads"], "flow.threads", 1, 1024)
+    for key in ("enabled", "warm_start", "fit_voxel"):
+        if key in section:
+            kw[key] = _flag(section[key], f"flow.{key}")
+    if "viscosity" in section:
+        kw["viscosity"] = _quantity(section["viscosity"], "viscosity", "flow.viscosity", 1e-5, 10.0, "cP")
+    return Flow(**kw)
+
+
 # --- field checks --------------------------------------------------------------------------------------
 
 def _mapping(value: Any, field_name: str) -> dict[str, Any]:
@@ -396,28 +486,59 @@ def _only(section: dict[str, Any], field_name: str, allowed: set[str]) -> None:
         raise CaseError(f"{field_name}.{key}: unknown field; allowed: {', '.join(sorted(allowed))}")
 
 
+def check_range(value_si: float, field: str, lo: float, hi: float, unit: str | None = None,
+                dimension: str | None = None, given: Any = None) -> float:
+    """``value_si`` if ``lo <= value_si <= hi`` (all SI; NaN never is), else the standard one-line
+    :class:`CaseError`: ``<field>: <given> is out of range; allowed <lo> to <hi>``.
+
+    ``unit`` and ``dimension`` (a display unit and its :data:`units.UNITS` dimension, e.g. ``"mm"``,
+    ``"length"``) show the bounds in that unit; without them the bounds are plain numbers (integers as
+    integers). ``given`` is the value as the file wrote it (``'-3 mm'``), shown with ``repr``; without it,
+    ``value_si`` in ``unit``.
+    """
+    if lo <= value_si <= hi:
+        return value_si
+    if given is None:
+        given = units.format_quantity(value_si, unit, dimension) if unit and dimension else value_si
+    raise CaseError(f"{field}: {given!r} is out of range; allowed {_bound(lo, unit, dimension)} to "
+                    f"{_bound(hi, unit, dimension)}")
+
+
+def _bound(value: float, unit: str | None = None, dimension: str | None = None) -> str:
+    if unit and dimension:
+        return units.format_quantity(value, unit, dimension)
+    return str(value) if isinstance(value, int) else f"{value:g}"
+
+
 def _quantity(value: Any, dimension: str, field_name: str, lo: float, hi: float, unit: str) -> float:
     try:
         si = units.parse(value, dimension, field_name)
     except units.UnitError as exc:
         raise CaseError(str(exc)) from None
-    if not lo <= si <= hi:
-        raise CaseError(f"{field_name}: {value!r} is out of range; allowed "
-                        f"{units.format_quantity(lo, unit, dimension)} to {units.format_quantity(hi, unit, dimension)}")
-    return si
+    return check_range(si, field_name, lo, hi, unit, dimension, given=value)
 
 
 def _number(value: Any, field_name: str, lo: float, hi: float) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise CaseError(f"{field_name}: {value!r} is not a number; allowed {lo:g} to {hi:g}")
-    if not lo <= value <= hi:
-        raise CaseError(f"{field_name}: {value!r} is out of range; allowed {lo:g} to {hi:g}")
-    return float(value)
+        raise CaseError(f"{field_name}: {value!r} is not a number; allowed {_bound(lo)} to {_bound(hi)}")
+    return float(check_range(value, field_name, lo, hi))
 
 
 def _integer(value: Any, field_name: str, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise CaseError(f"{field_name}: {value!r} is out of range; allowed integers {lo} to {hi}")
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise CaseError(f"{field_name}: {value!r} is not an integer; allowed integers {lo} to {hi}")
+    return int(check_range(value, field_name, lo, hi))
+
+
+def _flag(value: Any, field_name: str) -> bool:
+    if not isinstance(value, bool):
+        raise CaseError(f"{field_name}: {value!r} must be true or false")
+    return value
+
+
+def _choice(value: Any, field_name: str, allowed: tuple[str, ...]) -> str:
+    if not isinstance(value, str) or value not in allowed:
+        raise CaseError(f"{field_name}: {value!r} is not known; allowed: {', '.join(allowed)}")
     return value
 
 

@@ -28,9 +28,24 @@ Loop at one closure pressure (all stages cached in ``<run>/coupling/stages/``; t
 outer stage ``dem-<tag>`` of the run's own workspace)::
 
     dem-<tag>-i0   LIGGGHTS from the previous pressure's restart with the previous pressure's plates
-    rock-<tag>-i0  contact forces -> FE solve of top and bottom plate -> patch heights for the next DEM run
+    rock-<tag>-i0  contact loads -> FE solve of top and bottom plate -> plate surface for the next DEM run
     dem-<tag>-i1   LIGGGHTS from dem-<tag>-i0's restart with the new (relaxed) plates (new mesh fix IDs)
     ...            until the width change of a full step < coupling.tolerance, or coupling.max_iterations
+
+In the words of a partitioned coupling (as preCICE names them):
+
+* participants: the DEM (LIGGGHTS, the grains) and the FE plates (dolfinx, top and bottom), solved one after
+  the other at each closure pressure (an implicit, serial scheme: DEM, then FE, repeated until converged);
+* exchanged data, DEM -> FE: the *contact loads* (:class:`ContactLoads`: one contact per grain and plate, the
+  force on the plate); FE -> DEM: the *plate surface* (:class:`PlateSurface`, relative to each face's mean:
+  the patch heights of :class:`proppant_wf.chain.dem.PlateMeshes` for the next DEM run);
+* acceleration: Aitken's dynamic under-relaxation of the plate surface (:func:`relax`): the first step at a
+  pressure uses the constant ``coupling.relaxation`` (from flat plates the rock side's surface is taken as it
+  is), the later ones Aitken's factor (``coupling.acceleration: false`` keeps the constant);
+* residual: the plate-surface residual ``r = G(x) - x`` (what the rock side asks for minus what the DEM ran
+  with; Aitken works on it, its largest entry is ``surface_change``); the loop stops when the aperture change
+  of a full step (the change over min(1, omega), ``residual`` in ``history.npz``) is below
+  ``coupling.tolerance``.
 
 File formats (all npz, SI units) are listed in docs/coupling.md.
 """
@@ -51,7 +66,8 @@ import numpy as np
 from proppant_wf.case import Case
 from proppant_wf.chain import dem, rock
 from proppant_wf.chain.pack import Pack
-from proppant_wf.physics import fracture as metrics
+from proppant_wf.physics import fracture, hertz, surfaces
+from proppant_wf.physics.interpolation import bilinear
 from proppant_wf.workflow.workspace import StageRecord, Workspace, atomic_save_npz, data_hash
 
 KERNEL_OUTPUT = "kernel.npz"
@@ -77,10 +93,10 @@ class Settings:
     grading: float
     support: str
     patch_radius: float  # m, radius of each contact's FE load patch
-    tolerance: float
+    tolerance: float  # m, on the aperture change of a full step (the loop's convergence measure)
     max_iterations: int
-    relaxation: float
-    acceleration: bool
+    relaxation: float  # constant under-relaxation factor of the plate surface at a pressure's first step
+    acceleration: bool  # Aitken's dynamic relaxation from the second step on
     python: str | None
 
 
@@ -139,7 +155,7 @@ class Kernel:
 
     def _sample(self, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
         """Bilinear value of the centre-load depression at offsets (dx, dy) from the load; 0 off the grid."""
-        return _bilinear(self.face_x, self.face_y, self.depression, self.xc + dx, self.yc + dy, outside=0.0)
+        return bilinear(self.face_x, self.face_y, self.depression, self.xc + dx, self.yc + dy, outside=0.0)
 
     def subcell(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
         hx = self.face_x[1] - self.face_x[0]
@@ -162,27 +178,6 @@ def _subcell_g(s: np.ndarray, a: float, b: float) -> np.ndarray:
     return 1.0 - a * np.sin(np.pi * s) ** 2 - b * np.sin(2.0 * np.pi * s) ** 2
 
 
-def _bilinear(gx: np.ndarray, gy: np.ndarray, field: np.ndarray, x: np.ndarray, y: np.ndarray,
-              outside: float | None = None) -> np.ndarray:
-    """Bilinear interpolation of a node field (ny+1, nx+1) on a uniform grid; ``outside`` off the grid
-    (None: clamp to the grid)."""
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    nx, ny = gx.size - 1, gy.size - 1
-    hx, hy = (gx[-1] - gx[0]) / nx, (gy[-1] - gy[0]) / ny
-    sx, sy = (x - gx[0]) / hx, (y - gy[0]) / hy
-    tol = 1e-9
-    off = (sx < -tol) | (sx > nx + tol) | (sy < -tol) | (sy > ny + tol)
-    sx, sy = np.clip(sx, 0.0, nx), np.clip(sy, 0.0, ny)
-    i = np.minimum(np.floor(sx).astype(np.int64), nx - 1)
-    j = np.minimum(np.floor(sy).astype(np.int64), ny - 1)
-    fx, fy = sx - i, sy - j
-    value = ((1 - fx) * (1 - fy) * field[j, i] + fx * (1 - fy) * field[j, i + 1]
-             + (1 - fx) * fy * field[j + 1, i] + fx * fy * field[j + 1, i + 1])
-    if outside is not None:
-        value = np.where(off, outside, value)
-    return value
-
-
 def _rock_args(case: Case, st: Settings, points: np.ndarray, forces: np.ndarray, youngs: float | None = None
                ) -> dict[str, Any]:
     return dict(length_x=case.plates.length_x, length_y=case.plates.length_y, thickness=case.plates.thickness,
@@ -200,10 +195,7 @@ def _run_rock(jobs: dict[str, dict[str, Any]], root: Path, python: str | None) -
         folder = root / name
         folder.mkdir(parents=True, exist_ok=True)
         rock.write_rock_input(folder, **jobs[name])
-        try:
-            return rock.run_rock_stage(folder, python=python)
-        except rock.RockStageError as exc:  # reported like any failing solver (pwf exits 1 and names the log)
-            raise dem.SolverError(str(exc).splitlines()[0]) from exc
+        return rock.run_rock_stage(folder, python=python)  # a RockError names its log, with the tail
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         return dict(zip(jobs, pool.map(one, jobs), strict=True))
@@ -248,7 +240,7 @@ def kernel_stage(directory: Path, case: Case) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------------------------------------
-# one coupling iteration: DEM contact forces -> FE plates -> patch heights for the next DEM run
+# one coupling iteration: contact loads (DEM -> FE) -> FE plates -> plate surface (FE -> DEM)
 # ----------------------------------------------------------------------------------------------------------
 
 
@@ -279,110 +271,199 @@ def _used_plates(d: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
             float(d["plate_shift_bottom"]), float(d["plate_shift_top"]))
 
 
-def rock_iteration(directory: Path, case: Case, kernel: Kernel, dem_dir: Path) -> dict[str, Any]:
-    """Contact forces of one DEM run -> both plates' FE solves -> ``coupling.npz`` (docs/coupling.md)."""
-    st = settings(case)
-    lx, ly = case.plates.length_x, case.plates.length_y
-    grain, rock_mat = case.proppant, case.rock
-    e_star = metrics.effective_modulus(grain.youngs_modulus, grain.poisson_ratio, rock_mat.youngs_modulus,
-                                       rock_mat.poisson_ratio)
-    share = metrics.plate_share(grain.youngs_modulus, grain.poisson_ratio, rock_mat.youngs_modulus,
-                                rock_mat.poisson_ratio)
+@dataclass(frozen=True)
+class DemStep:
+    """What one DEM run of the loop hands to the rock side: its ``dem.npz`` and the plate surface it ran with
+    (by plate: the patch points and their heights in the DEM frame, and each face's mean taken off them)."""
+
+    data: dict[str, np.ndarray]
+    surface_points: dict[str, np.ndarray]
+    surface_heights: dict[str, np.ndarray]
+    shift_bottom: float
+    shift_top: float
+
+    @property
+    def plate_z(self) -> float:
+        """The servo's plate z (bottom_z is 0), at the target force."""
+        return float(self.data["width_at_target"])
+
+
+def read_dem_step(dem_dir: Path) -> DemStep:
     with np.load(dem_dir / "dem.npz") as d:
         data = {k: d[k] for k in d.files}
         used = _used_plates(d)
-    used_points = {"bottom": used[0], "top": used[2]}
-    used_heights = {"bottom": used[1], "top": used[3]}
-    shift_bottom, shift_top = used[4], used[5]
-    target = float(data["target_force"])
-    order = {int(g): n for n, g in enumerate(data["grain_id"])}
-    radius_of = data["radius"]
-    position = data["position"]
-    plate_z = float(data["width_at_target"])  # the servo's plate z (bottom_z is 0), at the target force
-    jobs: dict[str, dict[str, Any]] = {}
-    contacts: dict[str, dict[str, np.ndarray]] = {}
-    for plate in PLATES:
-        sel = (data["wall_contact_mesh"] == MESH_ID[plate]) & (np.abs(data["wall_contact_force"][:, 2]) > 0.0)
-        xy, on_plate, grains = merge_grain_contacts(
-            data["wall_contact_point"][sel, :2], -data["wall_contact_force"][sel],  # the DEM's force is on the grain
-            np.array([order[int(g)] for g in data["wall_contact_grain"][sel]], dtype=np.int64), lx, ly)
-        if plate == "top":
-            on_plate[:, 2] *= -1.0  # mirror z into the plate-local frame (contact face z = 0, body below)
-        total = -on_plate[:, 2].sum()
-        scale = target / total if total > 0 else 1.0  # the held state within dem.force_tolerance, at target
-        on_plate *= scale
-        contacts[plate] = {"xy": xy, "force": on_plate, "grain": grains, "scale": np.float64(scale)}
-        jobs[plate] = _rock_args(case, st, xy, on_plate)
-    start = time.perf_counter()
-    out = _run_rock(jobs, directory, st.python)
-    rock_seconds = time.perf_counter() - start
+    return DemStep(data, {"bottom": used[0], "top": used[2]}, {"bottom": used[1], "top": used[3]}, used[4], used[5])
 
+
+@dataclass(frozen=True)
+class ContactLoads:
+    """Exchanged data DEM -> FE: the contact loads on one plate.
+
+    One contact per grain (:func:`merge_grain_contacts`), the force ON the plate in the plate-local frame
+    (contact face z = 0, body below, compression -z), scaled so that the plate carries the target force.
+    """
+
+    xy: np.ndarray  # (N, 2) contact points on the face, m
+    force: np.ndarray  # (N, 3) force on the plate, N
+    grain: np.ndarray  # (N,) index into the DEM step's grains
+    scale: np.float64  # the factor that took the DEM's forces to the target (the held state is within tolerance)
+
+
+def contact_loads(step: DemStep, plate: str, lx: float, ly: float) -> ContactLoads:
+    """The contact loads of one plate from the DEM step's wall contacts."""
+    data = step.data
+    order = {int(g): n for n, g in enumerate(data["grain_id"])}
+    sel = (data["wall_contact_mesh"] == MESH_ID[plate]) & (np.abs(data["wall_contact_force"][:, 2]) > 0.0)
+    xy, on_plate, grains = merge_grain_contacts(
+        data["wall_contact_point"][sel, :2], -data["wall_contact_force"][sel],  # the DEM's force is on the grain
+        np.array([order[int(g)] for g in data["wall_contact_grain"][sel]], dtype=np.int64), lx, ly)
+    if plate == "top":
+        on_plate[:, 2] *= -1.0  # mirror z into the plate-local frame (contact face z = 0, body below)
+    total = -on_plate[:, 2].sum()
+    scale = float(data["target_force"]) / total if total > 0 else 1.0  # held within dem.force_tolerance
+    on_plate *= scale
+    return ContactLoads(xy, on_plate, grains, np.float64(scale))
+
+
+@dataclass(frozen=True)
+class PlateSurface:
+    """Exchanged data FE -> DEM: the plate surface ``u_z`` (plate-local frame, m) under each grain near one plate.
+
+    Under a loaded grain it is the field of the other contacts (the FE face minus the contact's own FE
+    response: that part is in the grain's Hertz approach); under the other near grains the FE field.
+    """
+
+    points: np.ndarray  # (M, 2): the loaded contacts first, then the other near grains
+    uz: np.ndarray  # (M,)
+    grains: np.ndarray  # (M,) index into the DEM step's grains
+
+
+@dataclass(frozen=True)
+class PlateResponse:
+    """One FE plate's answer to its contact loads: the face's mean line, the plate surface for the DEM, the
+    face's Rp/Rv/Ra and this plate's entries of ``coupling.npz``."""
+
+    mean_uz: float
+    surface: PlateSurface
+    roughness: surfaces.Roughness
+    fields: dict[str, Any]
+
+
+def _grains_near(step: DemStep, plate: str, loaded: np.ndarray, lx: float, ly: float) -> np.ndarray:
+    """Grains other than ``loaded`` within ``NEAR_GAP`` mean diameters of the plate surface the DEM step used
+    (DEM frame: the bottom face near z = 0)."""
+    radius_of, position = step.data["radius"], step.data["position"]
     mean_d = float(np.mean(2.0 * radius_of))
     grain_xy = np.mod(position[:, :2], [lx, ly])
-    result: dict[str, Any] = {"target_force": np.float64(target), "plate_force": data["plate_force"],
-                              "dem_width": data["width"], "dem_width_at_target": np.float64(plate_z),
-                              "used_shift_bottom": np.float64(shift_bottom), "used_shift_top": np.float64(shift_top),
-                              "rock_seconds": np.float64(rock_seconds), "patch_radius": np.float64(st.patch_radius)}
-    means: dict[str, float] = {}
-    patches: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    summary: dict[str, metrics.Roughness] = {}
-    for plate in PLATES:
-        o, c = out[plate], contacts[plate]
-        face_x, face_y, face_u = o["face_x"], o["face_y"], o["face_u"]
-        means[plate] = metrics.face_mean(face_x, face_y, face_u[:, :, 2])
-        # grains near this plate in the geometry the DEM step used (DEM frame: bottom face near z = 0)
-        surface_z = dem.patch_height_at(used_points[plate], used_heights[plate], lx, ly, grain_xy)
-        if plate == "bottom":
-            gap = position[:, 2] - radius_of - surface_z
-        else:
-            gap = plate_z + surface_z - position[:, 2] - radius_of
-        near = np.setdiff1d(np.flatnonzero(gap < NEAR_GAP * mean_d), c["grain"])
-        near_xy = grain_xy[near]
-        normal = -c["force"][:, 2]
-        # the plate under each contact without the contact's own FE response; under the other grains the FE field
-        own = normal * kernel.self_compliance(c["xy"][:, 0], c["xy"][:, 1])
-        others = _bilinear(face_x, face_y, face_u[:, :, 2], c["xy"][:, 0], c["xy"][:, 1]) + own
-        near_u = _bilinear(face_x, face_y, face_u[:, :, 2], near_xy[:, 0], near_xy[:, 1])
-        patches[plate] = (np.vstack([c["xy"], near_xy]), np.concatenate([others, near_u]),
-                          np.concatenate([c["grain"], near]))
-        hertz = share * metrics.hertz_approach(normal, radius_of[c["grain"]], e_star)
-        embedded = others - hertz  # face u_z under each grain: field of the others + own Hertz indentation
-        rough = metrics.roughness(face_x, face_y, face_u[:, :, 2], c["xy"], embedded)
-        summary[plate] = rough
-        result |= {
-            f"{plate}_contact_xy": c["xy"], f"{plate}_contact_force": c["force"],
-            f"{plate}_contact_grain": c["grain"], f"{plate}_force_scale": c["scale"],
-            f"{plate}_face_u": face_u, f"{plate}_von_mises": o["von_mises_face"],
-            f"{plate}_mean_uz": np.float64(means[plate]), f"{plate}_contact_uz": o["contact_uz"],
-            f"{plate}_own": own, f"{plate}_hertz_plate": hertz, f"{plate}_contact_surface": others,
-            f"{plate}_embedded_uz": embedded, f"{plate}_near_grains": near, f"{plate}_near_xy": near_xy,
-            f"{plate}_near_uz": near_u,
-            f"{plate}_rp": np.float64(rough.rp), f"{plate}_rv": np.float64(rough.rv),
-            f"{plate}_ra": np.float64(rough.ra), f"{plate}_solve_seconds": np.float64(o["solve_seconds"]),
-        }
-    result["face_x"], result["face_y"] = out["bottom"]["face_x"], out["bottom"]["face_y"]
-    transducer = plate_z + shift_top + shift_bottom
-    aperture = metrics.aperture(transducer, means["top"], means["bottom"])
-    # next DEM patches: each face minus its mean (the DEM's plate z is then the aperture); the loop relaxes them
-    nxt: dict[str, np.ndarray] = {}
+    surface_z = dem.patch_height_at(step.surface_points[plate], step.surface_heights[plate], lx, ly, grain_xy)
+    if plate == "bottom":
+        gap = position[:, 2] - radius_of - surface_z
+    else:
+        gap = step.plate_z + surface_z - position[:, 2] - radius_of
+    return np.setdiff1d(np.flatnonzero(gap < NEAR_GAP * mean_d), loaded)
+
+
+def plate_response(step: DemStep, plate: str, loads: ContactLoads, fe: dict[str, Any], kernel: Kernel,
+                   case: Case) -> PlateResponse:
+    """The plate surface under the grains, the Hertz indentation under each contact and the face's roughness
+    from one plate's FE solve ``fe`` (the rock stage's output)."""
+    lx, ly = case.plates.length_x, case.plates.length_y
+    grain, rock_mat = case.proppant, case.rock
+    e_star = hertz.effective_modulus(grain.youngs_modulus, grain.poisson_ratio, rock_mat.youngs_modulus,
+                                     rock_mat.poisson_ratio)
+    share = hertz.plate_share(grain.youngs_modulus, grain.poisson_ratio, rock_mat.youngs_modulus,
+                              rock_mat.poisson_ratio)
+    face_x, face_y, face_u = fe["face_x"], fe["face_y"], fe["face_u"]
+    mean_uz = surfaces.face_mean(face_x, face_y, face_u[:, :, 2])
+    near = _grains_near(step, plate, loads.grain, lx, ly)
+    near_xy = np.mod(step.data["position"][:, :2], [lx, ly])[near]
+    normal = -loads.force[:, 2]
+    # the plate under each contact without the contact's own FE response; under the other grains the FE field
+    own = normal * kernel.self_compliance(loads.xy[:, 0], loads.xy[:, 1])
+    others = bilinear(face_x, face_y, face_u[:, :, 2], loads.xy[:, 0], loads.xy[:, 1]) + own
+    near_u = bilinear(face_x, face_y, face_u[:, :, 2], near_xy[:, 0], near_xy[:, 1])
+    surface = PlateSurface(np.vstack([loads.xy, near_xy]), np.concatenate([others, near_u]),
+                           np.concatenate([loads.grain, near]))
+    hertz_plate = share * hertz.hertz_approach(normal, step.data["radius"][loads.grain], e_star)
+    embedded = others - hertz_plate  # face u_z under each grain: field of the others + own Hertz indentation
+    rough = surfaces.roughness(face_x, face_y, face_u[:, :, 2], loads.xy, embedded)
+    fields = {
+        f"{plate}_contact_xy": loads.xy, f"{plate}_contact_force": loads.force,
+        f"{plate}_contact_grain": loads.grain, f"{plate}_force_scale": loads.scale,
+        f"{plate}_face_u": face_u, f"{plate}_von_mises": fe["von_mises_face"],
+        f"{plate}_mean_uz": np.float64(mean_uz), f"{plate}_contact_uz": fe["contact_uz"],
+        f"{plate}_own": own, f"{plate}_hertz_plate": hertz_plate, f"{plate}_contact_surface": others,
+        f"{plate}_embedded_uz": embedded, f"{plate}_near_grains": near, f"{plate}_near_xy": near_xy,
+        f"{plate}_near_uz": near_u,
+        f"{plate}_rp": np.float64(rough.rp), f"{plate}_rv": np.float64(rough.rv),
+        f"{plate}_ra": np.float64(rough.ra), f"{plate}_solve_seconds": np.float64(fe["solve_seconds"]),
+    }
+    return PlateResponse(mean_uz, surface, rough, fields)
+
+
+def next_plate_surface(step: DemStep, responses: dict[str, PlateResponse], lx: float, ly: float
+                       ) -> tuple[dict[str, np.ndarray], float]:
+    """The plate surface G(x) for the next DEM run, by plate: each face's patch heights in the DEM frame minus
+    the face's mean (the DEM's plate z is then the aperture); and the surface residual
+    ``max |G(x) - x|`` against the surface x the DEM step ran with (``surface_change``; the loop relaxes G(x),
+    :func:`relax`)."""
+    heights: dict[str, np.ndarray] = {}
     change = 0.0
     for plate in PLATES:
-        points, u, _ = patches[plate]
-        nxt[plate] = u - means[plate] if plate == "bottom" else means[plate] - u
-        old = dem.patch_height_at(used_points[plate], used_heights[plate], lx, ly, points)
-        if len(points):
-            change = max(change, float(np.abs(nxt[plate] - old).max()))
+        surface, mean = responses[plate].surface, responses[plate].mean_uz
+        heights[plate] = surface.uz - mean if plate == "bottom" else mean - surface.uz
+        ran_with = dem.patch_height_at(step.surface_points[plate], step.surface_heights[plate], lx, ly,
+                                       surface.points)
+        if len(surface.points):
+            change = max(change, float(np.abs(heights[plate] - ran_with).max()))
+    return heights, change
+
+
+def rock_iteration(directory: Path, case: Case, kernel: Kernel, dem_dir: Path) -> dict[str, Any]:
+    """The rock side of one coupling iteration, written to ``coupling.npz`` (docs/coupling.md):
+
+    1. the DEM run's contact loads on each plate (:func:`contact_loads`; data DEM -> FE);
+    2. both plates' FE solves (two rock stages at once);
+    3. each plate's response (:func:`plate_response`): the plate surface under the grains, the Hertz
+       indentation, Rp/Rv/Ra; the aperture from both faces' mean lines;
+    4. the plate surface for the next DEM run and its residual (:func:`next_plate_surface`; data FE -> DEM).
+    """
+    st = settings(case)
+    lx, ly = case.plates.length_x, case.plates.length_y
+    step = read_dem_step(dem_dir)
+    loads = {plate: contact_loads(step, plate, lx, ly) for plate in PLATES}
+    start = time.perf_counter()
+    out = _run_rock({plate: _rock_args(case, st, loads[plate].xy, loads[plate].force) for plate in PLATES},
+                    directory, st.python)
+    rock_seconds = time.perf_counter() - start
+    responses = {plate: plate_response(step, plate, loads[plate], out[plate], kernel, case) for plate in PLATES}
+    heights, surface_change = next_plate_surface(step, responses, lx, ly)
+    transducer = step.plate_z + step.shift_top + step.shift_bottom
+    aperture = fracture.aperture(transducer, responses["top"].mean_uz, responses["bottom"].mean_uz)
+
+    data = step.data
+    result: dict[str, Any] = {"target_force": np.float64(float(data["target_force"])),
+                              "plate_force": data["plate_force"], "dem_width": data["width"],
+                              "dem_width_at_target": np.float64(step.plate_z),
+                              "used_shift_bottom": np.float64(step.shift_bottom),
+                              "used_shift_top": np.float64(step.shift_top),
+                              "rock_seconds": np.float64(rock_seconds), "patch_radius": np.float64(st.patch_radius)}
+    for plate in PLATES:
+        result |= responses[plate].fields
+    result["face_x"], result["face_y"] = out["bottom"]["face_x"], out["bottom"]["face_y"]
+    bottom, top = responses["bottom"].surface, responses["top"].surface
     result |= {"transducer_width": np.float64(transducer), "aperture": np.float64(aperture),
-               "next_bottom_points": patches["bottom"][0], "next_bottom_heights": nxt["bottom"],
-               "next_bottom_grains": patches["bottom"][2], "next_top_grains": patches["top"][2],
-               "next_top_points": patches["top"][0], "next_top_offsets": nxt["top"],
-               "next_shift_bottom": np.float64(means["bottom"]), "next_shift_top": np.float64(means["top"]),
-               "surface_change": np.float64(change)}
+               "next_bottom_points": bottom.points, "next_bottom_heights": heights["bottom"],
+               "next_bottom_grains": bottom.grains, "next_top_grains": top.grains,
+               "next_top_points": top.points, "next_top_offsets": heights["top"],
+               "next_shift_bottom": np.float64(responses["bottom"].mean_uz),
+               "next_shift_top": np.float64(responses["top"].mean_uz),
+               "surface_change": np.float64(surface_change)}
     atomic_save_npz(directory / ROCK_OUTPUT, **result)
     return {"aperture": aperture, "transducer_width": transducer, "rock_seconds": rock_seconds,
-            "surface_change": change, "ra_top": summary["top"].ra, "ra_bottom": summary["bottom"].ra,
-            "contacts_top": int(len(contacts["top"]["xy"])), "contacts_bottom": int(len(contacts["bottom"]["xy"])),
-            "multi_contacts": _multi_contacts(data)}
+            "surface_change": surface_change, "ra_top": responses["top"].roughness.ra,
+            "ra_bottom": responses["bottom"].roughness.ra, "contacts_top": int(len(loads["top"].xy)),
+            "contacts_bottom": int(len(loads["bottom"].xy)), "multi_contacts": _multi_contacts(data)}
 
 
 def _multi_contacts(data: dict[str, np.ndarray]) -> int:
@@ -393,8 +474,8 @@ def _multi_contacts(data: dict[str, np.ndarray]) -> int:
     return int(np.sum(counts > 1))
 
 
-def _vector(plates: dem.PlateMeshes, grains: dict[str, np.ndarray]) -> dict[tuple[str, int], float]:
-    """Patch heights by (plate, grain)."""
+def _surface_by_grain(plates: dem.PlateMeshes, grains: dict[str, np.ndarray]) -> dict[tuple[str, int], float]:
+    """A plate surface as a vector: patch heights by (plate, grain)."""
     out: dict[tuple[str, int], float] = {}
     for plate in PLATES:
         heights = plates.bottom_heights if plate == "bottom" else plates.top_offsets
@@ -406,18 +487,20 @@ def relax(current: dem.PlateMeshes | None, current_grains: dict[str, np.ndarray]
           output_grains: dict[str, np.ndarray], previous_residual: dict[tuple[str, int], float] | None,
           previous_omega: float, first_omega: float, auto: bool
           ) -> tuple[dem.PlateMeshes, float, dict[tuple[str, int], float]]:
-    """The next DEM plates from this iteration's input x and the rock stage's output G(x) (docs/coupling.md).
+    """The coupling's acceleration: the next DEM plate surface from the surface x this iteration's DEM ran with
+    (``current``) and the one the rock side answered, G(x) (``output``; docs/coupling.md).
 
-    x_next = x + omega r with the residual r = G(x) - x on the patches both have (a grain's new patch takes
-    G(x)). omega is Aitken's dynamic relaxation factor (Irons and Tuck; as in partitioned fluid-structure
-    coupling): omega_k = -omega_(k-1) r_(k-1).(r_k - r_(k-1)) / |r_k - r_(k-1)|^2, limited to [0.05, 2]; the
-    first iteration at a pressure uses ``first_omega``. It damps the oscillating mode in which neighbouring
-    grains take the load from each other through the soft plate (a plain iteration diverges there on soft rock)
-    and speeds up slow monotone modes. Returns the plates, omega and the residual.
+    x_next = x + omega r with the plate-surface residual r = G(x) - x on the patches both have (a grain's new
+    patch takes G(x)). omega is Aitken's dynamic relaxation factor (Irons and Tuck; as in partitioned
+    fluid-structure coupling): omega_k = -omega_(k-1) r_(k-1).(r_k - r_(k-1)) / |r_k - r_(k-1)|^2, limited to
+    [0.05, 2], when ``auto``; else the constant ``first_omega`` (the first iteration at a pressure). It damps the
+    oscillating mode in which neighbouring grains take the load from each other through the soft plate (a plain
+    iteration diverges there on soft rock) and speeds up slow monotone modes. Returns the plates, omega and the
+    residual (by plate and grain, for the next call's ``previous_residual``).
     """
     if current is None or current_grains is None:
         return output, 1.0, {}
-    x, gx = _vector(current, current_grains), _vector(output, output_grains)
+    x, gx = _surface_by_grain(current, current_grains), _surface_by_grain(output, output_grains)
     residual = {k: gx[k] - x[k] for k in gx if k in x}
     omega = first_omega
     if auto and previous_residual:
@@ -459,8 +542,9 @@ def next_plates(coupling_npz: Path) -> dem.PlateMeshes:
 
 
 def inner_workspace(ws: Workspace) -> Workspace:
-    """The cache of the coupling's kernel and iteration stages (``<run>/coupling/stages``)."""
-    return Workspace(ws.root / "coupling")
+    """The cache of the coupling's kernel and iteration stages (``<run>/coupling/stages``; in a store shared
+    by several runs, ``<store>/coupling``)."""
+    return Workspace(ws.root / "coupling", store=ws.nested_store("coupling"))
 
 
 def kernel_inputs(case: Case) -> dict[str, Any]:
@@ -475,16 +559,17 @@ def kernel_record(inner: Workspace, case: Case) -> StageRecord:
 
 def pressure_stage(directory: Path, inner: Workspace, case: Case, pack: Pack, tag: str, pressure: float,
                    previous: StageRecord | None, upstream: StageRecord,
-                   log: Callable[[str], None] = lambda _m: None) -> dict[str, Any]:
+                   log: Callable[[str], None] = lambda _m: None, edits: str | None = None) -> dict[str, Any]:
     """All coupling iterations at one closure pressure; the final state and the history go to ``directory``.
 
     ``previous`` is the outer stage of the pressure before (None: start from the pack with flat plates),
     ``upstream`` the record the outer stage depends on (for the inner stages' keys). When a solver fails, its
-    logs are copied into ``directory`` too (the failed inner stage keeps its own).
+    logs are copied into ``directory`` too (the failed inner stage keeps its own). ``edits``: LIGGGHTS
+    commands that change the grain set at the start of the first DEM iteration (chain/grains.py).
     """
     started = time.time()
     try:
-        return _pressure_loop(directory, inner, case, pack, tag, pressure, previous, upstream, log)
+        return _pressure_loop(directory, inner, case, pack, tag, pressure, previous, upstream, log, edits)
     except Exception:
         _copy_failed_logs(inner, directory, started)
         raise
@@ -502,7 +587,8 @@ def _copy_failed_logs(inner: Workspace, directory: Path, since: float) -> None:
 
 
 def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, tag: str, pressure: float,
-                   previous: StageRecord | None, upstream: StageRecord, log: Callable[[str], None]) -> dict[str, Any]:
+                   previous: StageRecord | None, upstream: StageRecord, log: Callable[[str], None],
+                   edits: str | None = None) -> dict[str, Any]:
     st = settings(case)
     kernel_stage_record = kernel_record(inner, case)
     if not kernel_stage_record.cached:
@@ -510,7 +596,7 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
             f"{kernel_stage_record.info['self_compliance']:.3e} m/N")
     kernel = Kernel.load(kernel_stage_record.path(KERNEL_OUTPUT))
     base_inputs = {k: case.section(k) for k in ("proppant", "rock", "plates", "dem")} | hashed_inputs(case) | {
-        "closure_pressure": pressure}
+        "closure_pressure": pressure} | ({} if edits is None else {"grain_edits": data_hash(edits)})
     if previous is None:
         plates, grains_now, dem_prev = None, None, None
     else:  # the previous pressure's plates as they are (scaling them by p / p_prev fails when the contacts change)
@@ -525,7 +611,8 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
         dem_record = inner.stage(
             f"dem-{tag}-i{k}", inputs=base_inputs | {"iteration": k, "plates": _plates_key(plates)},
             upstream=chain,
-            run=lambda d, prev=dem_prev, pl=plates, k=k: dem.run_step(d, case, pack, pressure, f"{tag}_i{k}", prev, pl),
+            run=lambda d, prev=dem_prev, pl=plates, k=k: dem.run_step(d, case, pack, pressure, f"{tag}_i{k}", prev, pl,
+                                                                      edits=edits if k == 0 else None),
             outputs=list(dem.OUTPUTS))
         rock_record = inner.stage(
             f"rock-{tag}-i{k}", inputs=base_inputs | {"iteration": k}, upstream=[dem_record, kernel_stage_record],

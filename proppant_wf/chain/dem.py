@@ -31,8 +31,6 @@ from __future__ import annotations
 import math
 import os
 import shutil
-import subprocess
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,14 +40,12 @@ import numpy as np
 from proppant_wf.case import Case
 from proppant_wf.case.units import exact
 from proppant_wf.chain.pack import Pack
+from proppant_wf.chain.solver_process import run_solver
+from proppant_wf.errors import DemError, SolverError  # SolverError: its old home was here
 from proppant_wf.workflow.workspace import atomic_save_npz, atomic_write_text
 
 TEMPLATES = Path(__file__).resolve().parents[1] / "templates" / "liggghts"
 GRAIN_TYPE, PLATE_TYPE = 1, 2
-
-
-class SolverError(RuntimeError):
-    """A solver run that failed; the message names its log."""
 
 
 @dataclass(frozen=True)
@@ -131,28 +127,22 @@ def write_plate_stl(path: Path, length_x: float, length_y: float, heights: np.nd
 
     ``heights`` is (ny+1, nx+1): the face's z at the nodes of a regular grid over [0, Lx] x [0, Ly].
     """
+    heights = np.asarray(heights, dtype=float)
     ny, nx = heights.shape[0] - 1, heights.shape[1] - 1
-    xs = np.linspace(0.0, length_x, nx + 1)
-    ys = np.linspace(0.0, length_y, ny + 1)
-    out = ["solid plate"]
-    for j in range(ny):
-        for i in range(nx):
-            a = (xs[i], ys[j], heights[j, i])
-            b = (xs[i + 1], ys[j], heights[j, i + 1])
-            c = (xs[i + 1], ys[j + 1], heights[j + 1, i + 1])
-            d = (xs[i], ys[j + 1], heights[j + 1, i])
-            for tri in ((a, b, c), (a, c, d)):
-                out.append(" facet normal 0 0 1\n  outer loop")
-                out.extend(f"   vertex {exact(p[0])} {exact(p[1])} {exact(p[2])}" for p in tri)
-                out.append("  endloop\n endfacet")
-    out.append("endsolid plate")
-    atomic_write_text(path, "\n".join(out) + "\n")
+    X, Y = np.meshgrid(np.linspace(0.0, length_x, nx + 1), np.linspace(0.0, length_y, ny + 1))
+    nodes = np.stack((X, Y, heights), axis=-1)  # (ny+1, nx+1, 3)
+    # cell (j, i) with corners a (i, j), b (i+1, j), c (i+1, j+1), d (i, j+1): triangles abc and acd, which are
+    # counter-clockwise seen from +z
+    a, b, c, d = nodes[:-1, :-1], nodes[:-1, 1:], nodes[1:, 1:], nodes[1:, :-1]
+    triangles = np.stack((np.stack((a, b, c), axis=2), np.stack((a, c, d), axis=2)), axis=2)  # (ny, nx, 2, 3, 3)
+    write_triangle_stl(path, triangles.reshape(-1, 3, 3))
 
 
 def render_deck(case: Case, settings: StepSettings, tag: str, top_z: float, restart: str | None,
-                damping: float | None = None, settle: bool = False) -> str:
+                damping: float | None = None, settle: bool = False, edits_file: str | None = None) -> str:
     """The LIGGGHTS input deck of one closure step (``damping``: viscous drag coefficient, kg/s, or None;
-    ``settle``: one check interval before the hold loop, recorded as ``PWF_SETTLE``)."""
+    ``settle``: one check interval before the hold loop, recorded as ``PWF_SETTLE``; ``edits_file``: grain
+    edits included right after the restart, chain/grains.py)."""
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), undefined=jinja2.StrictUndefined,
                              keep_trailing_newline=True)
     grain, rock, dem = case.proppant, case.rock, case.dem
@@ -189,28 +179,30 @@ def render_deck(case: Case, settings: StepSettings, tag: str, top_z: float, rest
         damping_time=exact(settings.check_interval * settings.timestep),
         settle=settle,
         curvature="1e-4" if settle else None,
+        edits_file=edits_file,
     )
 
 
 # --- running ------------------------------------------------------------------------------------------
 
 def run_liggghts(stage_dir: Path, mpi_ranks: int = 1, timeout: float | None = None) -> float:
-    """Run ``deck.in`` in ``stage_dir``; return the wall time. Raises :class:`SolverError` on failure."""
+    """Run ``deck.in`` in ``stage_dir``; return the wall time. Raises :class:`DemError` (a :class:`SolverError`)
+    naming ``liggghts.out`` with its last lines when LIGGGHTS fails, reports an ERROR, runs past ``timeout``
+    or leaves out the dumps, servo history and restart file that the deck writes."""
     cmd = liggghts_command() + ["-in", "deck.in", "-log", "liggghts.log"]
     if mpi_ranks > 1:
         cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-np", str(mpi_ranks)] + cmd
-    start = time.perf_counter()
-    with open(stage_dir / "liggghts.out", "w") as screen:
-        try:
-            proc = subprocess.run(cmd, cwd=stage_dir, stdout=screen, stderr=subprocess.STDOUT, timeout=timeout,
-                                  check=False)
-        except subprocess.TimeoutExpired:
-            raise SolverError(f"LIGGGHTS ran past {timeout} s; see {stage_dir / 'liggghts.out'}") from None
-    text = (stage_dir / "liggghts.out").read_text(errors="replace")
-    if proc.returncode != 0 or "ERROR" in text:
-        first = next((ln for ln in text.splitlines() if "ERROR" in ln), f"exit code {proc.returncode}")
-        raise SolverError(f"LIGGGHTS failed: {first.strip()} (log: {stage_dir / 'liggghts.out'})")
-    return time.perf_counter() - start
+    screen = stage_dir / "liggghts.out"
+    outputs = [stage_dir / name for name in ("grains.dump", "wall_contacts.dump", "pair_contacts.dump", "servo.txt",
+                                             "restart.bin")]
+    run = run_solver(cmd, error=DemError, log=screen, cwd=stage_dir, timeout=timeout, screen=screen,
+                     outputs=outputs, failure=_liggghts_error_line)
+    return run.seconds
+
+
+def _liggghts_error_line(text: str) -> str | None:
+    """LIGGGHTS' first ERROR line: it reports some errors (a bad deck line) and may still exit 0."""
+    return next((ln.strip() for ln in text.splitlines() if "ERROR" in ln), None)
 
 
 def parse_step(stage_dir: Path, settings: StepSettings, bottom_z: float) -> dict[str, np.ndarray]:
@@ -444,15 +436,21 @@ def write_triangle_stl(path: Path, triangles: np.ndarray) -> None:
 
 
 def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, tag: str,
-             previous: Path | None, plates: PlateMeshes | None = None) -> dict[str, object]:
+             previous: Path | None, plates: PlateMeshes | None = None, edits: str | None = None,
+             faces: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, object]:
     """One closure step in ``directory``: render, run LIGGGHTS, parse into ``dem.npz``.
 
     ``previous`` is the directory of the step before (its ``restart.bin`` and plate position are
     the start of this one); ``None`` starts from the pack. ``plates`` gives deformed plate faces (full
     precision STL); ``None`` gives flat plates of ``dem.plate_cells`` squared cells. ``tag`` names the mesh
     fixes, so it must differ from the tag of the step restarted from (new fix IDs make LIGGGHTS read the new
-    STL files instead of the meshes stored in the restart file).
+    STL files instead of the meshes stored in the restart file). ``edits``: LIGGGHTS commands that change the
+    restarted grain set (chain/grains.py, from a mechanism between increments). ``faces``: heights of the
+    bottom and top faces above their planes, (cells + 1, cells + 1) indexed as :func:`write_plate_stl` takes
+    them (a mechanism's plate faces, mechanisms/hooks.py); ``None``: flat.
     """
+    if edits is not None and previous is None:
+        raise ValueError("grain edits need a restarted step (they act between increments)")
     settings = step_settings(case, pack.radii, closure_pressure)
     cells = case.dem.plate_cells
     if previous is None:
@@ -466,8 +464,9 @@ def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, t
         restart = "restart.in.bin"
     lx, ly = case.plates.length_x, case.plates.length_y
     if plates is None:
-        write_plate_stl(directory / "bottom.stl", lx, ly, np.zeros((cells + 1, cells + 1)))
-        write_plate_stl(directory / "top.stl", lx, ly, np.full((cells + 1, cells + 1), top_z))
+        bottom, top = faces if faces is not None else (np.zeros((cells + 1, cells + 1)),) * 2
+        write_plate_stl(directory / "bottom.stl", lx, ly, bottom)
+        write_plate_stl(directory / "top.stl", lx, ly, top_z + top)
     else:
         write_triangle_stl(directory / "bottom.stl",
                            patch_triangles(plates.bottom_points, plates.bottom_heights, lx, ly))
@@ -477,8 +476,11 @@ def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, t
         # drag time scale of one hold check on a grain of mean mass (see the deck)
         mass = case.proppant.density * case.dem.density_scale * 4.0 / 3.0 * math.pi * float(np.mean(pack.radii**3))
         damping = mass / (settings.check_interval * settings.timestep)
+    if edits is not None:
+        atomic_write_text(directory / "edits.in", edits)
     atomic_write_text(directory / "deck.in", render_deck(case, settings, tag, top_z, restart, damping,
-                                                         settle=plates is not None))
+                                                         settle=plates is not None,
+                                                         edits_file="edits.in" if edits else None))
     seconds = run_liggghts(directory, case.dem.mpi_ranks)
     result = parse_step(directory, settings, bottom_z=0.0)
     if plates is not None:

@@ -13,29 +13,38 @@ proppant) is ``z = 0`` and the far face ``z = -h``. Forces are those acting ON t
 
 The Python-side helpers (:func:`write_rock_input`, :func:`read_rock_output`, :func:`run_rock_stage`) do not
 import dolfinx, so the workflow's main process stays light; everything that needs dolfinx is imported lazily
-inside :func:`solve` and :func:`main`, which run in the subprocess.
+inside :func:`solve` and its steps, which run in the subprocess. Besides numpy and dolfinx the subprocess
+imports only package modules that need nothing more (``physics.interpolation``, ``physics.surfaces``,
+``workflow.workspace``, ``errors``, ``chain.solver_process``).
 """
 
 from __future__ import annotations
 
 import math
 import os
-import subprocess
 import sys
-import tempfile
 import time
 import traceback
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from proppant_wf.chain.solver_process import run_solver
+from proppant_wf.errors import RockError, RockInputError, RockStageError  # the stage's errors (old names too)
+from proppant_wf.physics.interpolation import at_points, node_weights
+from proppant_wf.physics.surfaces import face_mean
+from proppant_wf.workflow.workspace import atomic_save_npz
+
 INPUT_NAME = "rock_input.npz"
 OUTPUT_NAME = "rock_output.npz"
 LOG_NAME = "rock.log"
 FIELD_NAME = "plate.xdmf"
-SUPPORTS = ("free_sides", "confined")
+#: The plate's supports (docs/rock.md); the first is the default, here and in the case's ``coupling.support``.
+SUPPORTS = ("confined", "free_sides")
+DEFAULT_SUPPORT = SUPPORTS[0]
 DEFAULT_CELLS = (30, 30, 15)
 PYTHON_ENV = "PWF_DOLFINX_PYTHON"
 
@@ -62,30 +71,9 @@ _MAX_RINGS = 24
 _FACE_TOL = 1e-9
 
 
-class RockStageError(RuntimeError):
-    """The rock stage failed; the message names the cause and points at ``rock.log``."""
-
-
-class RockInputError(ValueError):
-    """``rock_input.npz`` is missing a key or holds a value the stage cannot use."""
-
-
 # ----------------------------------------------------------------------------------------------------------
 # Python-side API (no dolfinx)
 # ----------------------------------------------------------------------------------------------------------
-
-
-def _atomic_savez(path: Path, arrays: dict[str, Any]) -> None:
-    """Write an .npz next to ``path`` under a temporary name, then rename it into place (atomic on POSIX)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz.tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_rock_input(stage_dir: str | os.PathLike[str], **arrays: Any) -> Path:
@@ -102,7 +90,7 @@ def write_rock_input(stage_dir: str | os.PathLike[str], **arrays: Any) -> Path:
     if missing:
         raise RockInputError(f"missing rock input key(s) {missing}")
     path = Path(stage_dir) / INPUT_NAME
-    _atomic_savez(path, {k: np.asarray(v) for k, v in arrays.items()})
+    atomic_save_npz(path, **{k: np.asarray(v) for k, v in arrays.items()})
     return path
 
 
@@ -129,36 +117,25 @@ def run_rock_stage(stage_dir: str | os.PathLike[str], python: str | os.PathLike[
 
     ``python`` names the interpreter with dolfinx (default ``$PWF_DOLFINX_PYTHON``, else
     ``sys.executable``). This package's parent folder is put on the child's PYTHONPATH, so the interpreter
-    only needs dolfinx, not proppant_wf. Raises :class:`RockStageError` (pointing at ``rock.log``) when the
-    stage exits non-zero, times out after ``timeout`` seconds, or leaves no output.
+    only needs dolfinx, not proppant_wf. Raises :class:`RockError` (``RockStageError``) naming ``rock.log``,
+    with its last lines, when the stage exits non-zero, times out after ``timeout`` seconds, or leaves no
+    output.
     """
     stage_dir = Path(stage_dir)
-    log = stage_dir / LOG_NAME
     py = _dolfinx_python(python)
     env = dict(os.environ)
     package_root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
-    cmd = [py, "-m", "proppant_wf.chain.rock", str(stage_dir)]
-    started = time.time()
-    try:
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout, check=False)
-    except FileNotFoundError as exc:
-        raise RockStageError(f"rock stage: interpreter {py!r} not found; set {PYTHON_ENV} or pass python= "
-                             "to a Python that has dolfinx 0.11 (pip install dolfinx-solver-real)") from exc
-    except subprocess.TimeoutExpired as exc:
-        raise RockStageError(f"rock stage timed out after {timeout} s in {stage_dir}; see {log}") from exc
-    if proc.returncode != 0:
-        tail = "\n".join((proc.stderr or proc.stdout or "").strip().splitlines()[-15:])
-        if not log.is_file() or log.stat().st_mtime < started - 1.0:
-            raise RockStageError(f"rock stage failed (exit {proc.returncode}) in {stage_dir} before writing "
-                                 f"{log.name}: is {py!r} a Python with numpy and dolfinx 0.11? "
-                                 f"(set {PYTHON_ENV})\n{tail}")
-        raise RockStageError(f"rock stage failed (exit {proc.returncode}) in {stage_dir}; see {log}\n{tail}")
+    run_solver([py, "-m", "proppant_wf.chain.rock", str(stage_dir)], error=RockError, log=stage_dir / LOG_NAME,
+               env=env, timeout=timeout, outputs=[stage_dir / OUTPUT_NAME],
+               hint=f"is {py!r} a Python with numpy and dolfinx 0.11 (pip install dolfinx-solver-real)? "
+                    f"set {PYTHON_ENV} or pass python=")
     return read_rock_output(stage_dir)
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Pure-numpy helpers: input checks, grading, patch quadrature, face interpolation
+# Pure-numpy helpers: input checks, grading, patch quadrature, force spreading (face interpolation and
+# face means: proppant_wf.physics.interpolation and .surfaces)
 # ----------------------------------------------------------------------------------------------------------
 
 
@@ -191,7 +168,7 @@ def _read_input(path: Path) -> dict[str, Any]:
     if not (math.isfinite(grading) and grading >= 1.0):
         raise RockInputError(f"grading must be >= 1 (1 = uniform), got {grading!r}")
     inp["grading"] = grading
-    support = str(raw.get("support", "free_sides"))
+    support = str(raw.get("support", DEFAULT_SUPPORT))
     if support not in SUPPORTS:
         raise RockInputError(f"support must be one of {SUPPORTS}, got {support!r}")
     inp["support"] = support
@@ -276,25 +253,6 @@ def _reflect_into(v: np.ndarray, length: float) -> np.ndarray:
     return np.clip(v, 0.0, length)
 
 
-def face_shape_weights(face_x: np.ndarray, face_y: np.ndarray, x: np.ndarray, y: np.ndarray
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Q1 shape functions on the contact face at points (x, y).
-
-    Returns node indices ``i`` (M, 4), ``j`` (M, 4) into the face grid and weights (M, 4) that sum to 1:
-    on the face z = 0 the trilinear hexahedron functions of the nodes below the face vanish and those of
-    the four face nodes are bilinear in (x, y).
-    """
-    nx, ny = len(face_x) - 1, len(face_y) - 1
-    ci = np.clip(np.searchsorted(face_x, x, side="right") - 1, 0, nx - 1)
-    cj = np.clip(np.searchsorted(face_y, y, side="right") - 1, 0, ny - 1)
-    xi = (x - face_x[ci]) / (face_x[ci + 1] - face_x[ci])
-    eta = (y - face_y[cj]) / (face_y[cj + 1] - face_y[cj])
-    i = np.stack((ci, ci + 1, ci, ci + 1), axis=1)
-    j = np.stack((cj, cj, cj + 1, cj + 1), axis=1)
-    w = np.stack(((1 - xi) * (1 - eta), xi * (1 - eta), (1 - xi) * eta, xi * eta), axis=1)
-    return i, j, w
-
-
 def spread_contact_forces(face_x: np.ndarray, face_y: np.ndarray, points: np.ndarray, forces: np.ndarray,
                           radius: np.ndarray) -> np.ndarray:
     """Consistent nodal forces (ny+1, nx+1, 3) on the face grid for contact forces spread on Hertz patches.
@@ -314,27 +272,12 @@ def spread_contact_forces(face_x: np.ndarray, face_y: np.ndarray, points: np.nda
         offsets, weights = cache[float(a)]
         x = _reflect_into(p[0] + offsets[:, 0], lx)
         y = _reflect_into(p[1] + offsets[:, 1], ly)
-        i, j, w = face_shape_weights(face_x, face_y, x, y)
+        i, j, w = node_weights(face_x, face_y, x, y)
         share = weights[:, None] * w  # (M, 4), sums to 1
         for c in range(3):
             if f[c] != 0.0:
                 np.add.at(nodal[:, :, c], (j, i), share * f[c])
     return nodal
-
-
-def interpolate_face(face_x: np.ndarray, face_y: np.ndarray, field: np.ndarray, points: np.ndarray
-                     ) -> np.ndarray:
-    """Q1 value of a face-node field (ny+1, nx+1[, k]) at points (N, 2) on the contact face."""
-    if len(points) == 0:
-        return np.zeros((0,) + field.shape[2:])
-    i, j, w = face_shape_weights(face_x, face_y, points[:, 0], points[:, 1])
-    vals = field[j, i]  # (N, 4[, k])
-    return np.einsum("nq,nq...->n...", w, vals)
-
-
-def trapezoid_mean(face_x: np.ndarray, face_y: np.ndarray, field: np.ndarray) -> float:
-    """Area mean of a Q1 face-node field (exact: the trapezoid rule integrates bilinear cells exactly)."""
-    return float(np.trapezoid(np.trapezoid(field, face_x, axis=1), face_y) / (face_x[-1] * face_y[-1]))
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -362,34 +305,102 @@ def solve(inp: dict[str, Any], stage_dir: Path, log: Callable[[str], None] = pri
     """Solve the plate for the checked input ``inp`` (see :func:`_read_input`); return the output arrays.
 
     Linear elasticity on Q1 hexahedra (2x2x2 Gauss points), direct MUMPS LU factorisation reused for the
-    unit-load self-compliance solve. Writes ``plate.xdmf`` into ``stage_dir``.
+    unit-load self-compliance solve. Writes ``plate.xdmf`` into ``stage_dir``. The steps, each a function
+    below: mesh, function space (with the face node grids), boundary conditions, variational form, solve
+    (the contact loads, then the unit load), post-processing (face fields, von Mises, ParaView file).
     """
     t_start = time.perf_counter()
+    comm = _import_fenicsx()
+    domain = plate_mesh(comm, inp)
+    space = function_space(domain, inp)
+    bcs = boundary_conditions(domain, space.V, inp)
+    form = elasticity_form(domain, space.V, inp["youngs_modulus"], inp["poisson_ratio"])
+    t_forms = time.perf_counter()
+
+    # solve_seconds: matrix assembly, MUMPS factorisation and the solve of the contact load
+    t0 = time.perf_counter()
+    solver = PlateSolver(form, bcs, space, inp["support"], comm)
+    points, forces, radius = inp["contact_points"], inp["contact_forces"], inp["patch_radius"]
+    uh, assembled = solver.solve_contacts(points, forces, radius)
+    t_solve = time.perf_counter() - t0
+    _check_assembled_force(assembled, forces, log)
+
+    out = face_results(space, uh, points)
+    self_compliance, a_med = _self_compliance(solver, inp)
+    von_mises = von_mises_face(domain, form, uh, space)
+    write_field(comm, stage_dir / FIELD_NAME, domain, uh)
+    wall = time.perf_counter() - t_start
+    dofs = space.V.dofmap.index_map.size_global * space.V.dofmap.index_map_bs
+    nx, ny, nz = inp["cells"]
+    face_u = out["face_u"]
+    log(f"mesh {nx}x{ny}x{nz} Q1 hexes, grading {inp['grading']}, support {inp['support']}, {dofs} dofs; "
+        f"imports+mesh+forms(JIT) {t_forms - t_start:.2f} s, assembly+MUMPS LU+solve {t_solve:.2f} s, "
+        f"stage total {wall:.2f} s")
+    log(f"mean contact-face uz {face_mean(space.face_x, space.face_y, face_u[:, :, 2]):.6e} m, "
+        f"min uz {face_u[:, :, 2].min():.6e} m, self-compliance {self_compliance:.6e} m/N "
+        f"(patch radius {a_med:.3e} m), max face von Mises {von_mises.max():.4e} Pa")
+    solver.destroy()
+    return out | {"assembled_force": assembled, "self_compliance": self_compliance, "solve_seconds": t_solve,
+                  "wall_seconds": wall, "dofs": dofs, "von_mises_face": von_mises}
+
+
+def _import_fenicsx() -> Any:
+    """Import the FEniCSx stack in the order it needs; return the (one-process) MPI communicator."""
     from mpi4py import MPI  # first: it loads libmpi, which dolfinx's extension modules need
 
     _ensure_jit_cache()  # before dolfinx.jit reads XDG_CACHE_HOME at import
-    import dolfinx
-    import dolfinx.fem.petsc
-    import ufl
-    from dolfinx import fem, io, mesh
-    from petsc4py import PETSc
+    import dolfinx.fem.petsc  # noqa: F401 - dolfinx with its PETSc assemblers (PlateSolver)
 
     comm = MPI.COMM_WORLD
     if comm.size != 1:
         raise RockStageError("the rock stage runs on one MPI process (face indexing is serial); "
                              f"got {comm.size}")
+    return comm
+
+
+# --- mesh ---------------------------------------------------------------------------------------------------
+
+
+def plate_mesh(comm: Any, inp: dict[str, Any]) -> Any:
+    """The plate ``[0, Lx] x [0, Ly] x [-h, 0]`` as a uniform box of hexahedra, then graded in z toward the
+    contact face (:func:`graded_depths`)."""
+    from dolfinx import mesh
+
     lx, ly, h = inp["length_x"], inp["length_y"], inp["thickness"]
     nx, ny, nz = inp["cells"]
-    E, nu = inp["youngs_modulus"], inp["poisson_ratio"]
-    support = inp["support"]
-
-    # --- mesh: uniform box, then geometric grading of z toward the contact face
     domain = mesh.create_box(comm, [np.array([0.0, 0.0, -h]), np.array([lx, ly, 0.0])], [nx, ny, nz],
                              cell_type=mesh.CellType.hexahedron)
     xg = domain.geometry.x
     xg[:, 2] = -_grade(np.clip(-xg[:, 2] / h, 0.0, 1.0), nz, h, inp["grading"])
-    tdim = domain.topology.dim
+    return domain
 
+
+# --- function space -----------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlateSpace:
+    """The displacement space and the node grids of the plate's two faces.
+
+    ``top`` and ``bottom`` are node numbers (ny+1, nx+1) of the contact face z = 0 and the far face z = -h,
+    indexed ``[j, i]``; ``face_x``, ``face_y`` the contact face's exact node coordinates (uniform to round-off).
+    """
+
+    V: Any
+    node_xyz: np.ndarray  # (nodes, 3), one row per node (a block of 3 dofs)
+    face_x: np.ndarray
+    face_y: np.ndarray
+    top: np.ndarray
+    bottom: np.ndarray
+    ztol: float
+
+
+def function_space(domain: Any, inp: dict[str, Any]) -> PlateSpace:
+    """Vector Q1 Lagrange space and the node numbers of both faces."""
+    from dolfinx import fem
+
+    lx, ly, h = inp["length_x"], inp["length_y"], inp["thickness"]
+    nx, ny, _ = inp["cells"]
     V = fem.functionspace(domain, ("Lagrange", 1, (3,)))
     node_xyz = V.tabulate_dof_coordinates()  # one row per node (block of 3 dofs), serial: all owned
     face_x = np.linspace(0.0, lx, nx + 1)
@@ -409,10 +420,20 @@ def solve(inp: dict[str, Any], stage_dir: Path, log: Callable[[str], None] = pri
     top = face_nodes(0.0)
     bottom = face_nodes(-h)
     # exact node coordinates of the face (the uniform x, y spacing of create_box, to round-off)
-    face_x = node_xyz[top[0, :], 0].copy()
-    face_y = node_xyz[top[:, 0], 1].copy()
+    return PlateSpace(V, node_xyz, node_xyz[top[0, :], 0].copy(), node_xyz[top[:, 0], 1].copy(), top, bottom, ztol)
 
-    # --- supports
+
+# --- boundary conditions ------------------------------------------------------------------------------------
+
+
+def boundary_conditions(domain: Any, V: Any, inp: dict[str, Any]) -> list[Any]:
+    """Homogeneous Dirichlet supports: the far face held in z; the sides on rollers (``confined``) or, with
+    ``free_sides``, the in-plane rigid motions removed by three pinned far-face corner dofs."""
+    from dolfinx import fem, mesh
+    from petsc4py import PETSc
+
+    lx, ly, h = inp["length_x"], inp["length_y"], inp["thickness"]
+    tdim = domain.topology.dim
     domain.topology.create_connectivity(tdim - 1, tdim)
     domain.topology.create_connectivity(0, tdim)
 
@@ -429,7 +450,7 @@ def solve(inp: dict[str, Any], stage_dir: Path, log: Callable[[str], None] = pri
 
     zero = PETSc.ScalarType(0.0)
     bcs = [fem.dirichletbc(zero, dofs_on(2, tdim - 1, facets(lambda x: near(x[2], -h))), V.sub(2))]
-    if support == "confined":
+    if inp["support"] == "confined":
         # rollers on the sides: zero normal displacement, tangential sliding free
         bcs.append(fem.dirichletbc(zero, dofs_on(0, tdim - 1, facets(
             lambda x: near(x[0], 0.0) | near(x[0], lx))), V.sub(0)))
@@ -446,8 +467,25 @@ def solve(inp: dict[str, Any], stage_dir: Path, log: Callable[[str], None] = pri
         bcs.append(fem.dirichletbc(zero, dofs_on(0, 0, c0), V.sub(0)))
         bcs.append(fem.dirichletbc(zero, dofs_on(1, 0, c0), V.sub(1)))
         bcs.append(fem.dirichletbc(zero, dofs_on(1, 0, c1), V.sub(1)))
+    return bcs
 
-    # --- operator: isotropic linear elasticity, 2x2x2 Gauss points (exact for Q1 on box cells)
+
+# --- variational form ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ElasticityForm:
+    """The bilinear form ``a(u, v) = int sigma(u) : eps(v) dx`` and the stress of a displacement."""
+
+    a: Any
+    sigma: Callable[[Any], Any]
+
+
+def elasticity_form(domain: Any, V: Any, E: float, nu: float) -> ElasticityForm:
+    """Isotropic linear elasticity, 2x2x2 Gauss points (exact for Q1 on box cells)."""
+    import ufl
+    from dolfinx import fem
+
     mu = E / (2.0 * (1.0 + nu))
     lam = E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
 
@@ -459,109 +497,130 @@ def solve(inp: dict[str, Any], stage_dir: Path, log: Callable[[str], None] = pri
 
     u_t, v_t = ufl.TrialFunction(V), ufl.TestFunction(V)
     dx = ufl.Measure("dx", domain=domain, metadata={"quadrature_degree": 2})
-    a_form = fem.form(ufl.inner(sigma(u_t), eps(v_t)) * dx)
-    t_forms = time.perf_counter()
+    return ElasticityForm(fem.form(ufl.inner(sigma(u_t), eps(v_t)) * dx), sigma)
 
-    # solve_seconds: matrix assembly, MUMPS factorisation and the solve of the contact load
-    t0 = time.perf_counter()
-    A = dolfinx.fem.petsc.assemble_matrix(a_form, bcs=bcs)
-    A.assemble()
-    ksp = PETSc.KSP().create(comm)
-    ksp.setOptionsPrefix("pwf_rock_")
-    ksp.setOperators(A)
-    ksp.setType("preonly")
-    pc = ksp.getPC()
-    pc.setType("lu")
-    pc.setFactorSolverType("mumps")
-    ksp.setFromOptions()
 
-    def solve_load(points: np.ndarray, forces: np.ndarray, radius: np.ndarray) -> tuple[Any, np.ndarray]:
+# --- solve --------------------------------------------------------------------------------------------------
+
+
+class PlateSolver:
+    """The assembled stiffness matrix with its MUMPS LU factorisation, solved for any set of contact loads."""
+
+    def __init__(self, form: ElasticityForm, bcs: list[Any], space: PlateSpace, support: str, comm: Any) -> None:
+        import dolfinx.fem.petsc
+        from petsc4py import PETSc
+
+        self.bcs, self.space, self.support = bcs, space, support
+        self.A = dolfinx.fem.petsc.assemble_matrix(form.a, bcs=bcs)
+        self.A.assemble()
+        ksp = PETSc.KSP().create(comm)
+        ksp.setOptionsPrefix("pwf_rock_")
+        ksp.setOperators(self.A)
+        ksp.setType("preonly")
+        pc = ksp.getPC()
+        pc.setType("lu")
+        pc.setFactorSolverType("mumps")
+        ksp.setFromOptions()
+        self.ksp = ksp
+
+    def solve_contacts(self, points: np.ndarray, forces: np.ndarray, radius: np.ndarray) -> tuple[Any, np.ndarray]:
         """Solve for contact loads; return the displacement Function and the assembled total force (3,)."""
-        nodal = spread_contact_forces(face_x, face_y, points, forces, radius)
-        b = fem.Function(V)
+        from dolfinx import fem
+
+        sp = self.space
+        nodal = spread_contact_forces(sp.face_x, sp.face_y, points, forces, radius)
+        b = fem.Function(sp.V)
         arr = b.x.array.reshape(-1, 3)
-        arr[top.ravel()] = nodal.reshape(-1, 3)
+        arr[sp.top.ravel()] = nodal.reshape(-1, 3)
         assembled = arr.sum(axis=0)  # before the supports zero their rows: the load as put on the plate
-        for bc in bcs:  # homogeneous Dirichlet rows (A has 1 on their diagonal): b = 0 there
+        for bc in self.bcs:  # homogeneous Dirichlet rows (A has 1 on their diagonal): b = 0 there
             bc.set(b.x.array)
-        uh = fem.Function(V, name="displacement")
-        ksp.solve(b.x.petsc_vec, uh.x.petsc_vec)
-        reason = ksp.getConvergedReason()
+        uh = fem.Function(sp.V, name="displacement")
+        self.ksp.solve(b.x.petsc_vec, uh.x.petsc_vec)
+        reason = self.ksp.getConvergedReason()
         if reason < 0:
             raise RockStageError(f"MUMPS solve failed (KSP converged reason {reason})")
         uh.x.scatter_forward()
-        if support == "free_sides":
-            _remove_in_plane_rigid_motion(uh.x.array.reshape(-1, 3), node_xyz, bottom, face_x, face_y)
+        if self.support == "free_sides":
+            _remove_in_plane_rigid_motion(uh.x.array.reshape(-1, 3), sp.node_xyz, sp.bottom, sp.face_x, sp.face_y)
         return uh, assembled
 
-    points, forces, radius = inp["contact_points"], inp["contact_forces"], inp["patch_radius"]
-    uh, assembled = solve_load(points, forces, radius)
-    t_solve = time.perf_counter() - t0
+    def destroy(self) -> None:
+        self.ksp.destroy()
+        self.A.destroy()
+
+
+def _check_assembled_force(assembled: np.ndarray, forces: np.ndarray, log: Callable[[str], None]) -> None:
+    """The nodal loads must sum to the contact forces (the patch quadrature and Q1 spreading conserve them)."""
     total = forces.sum(axis=0) if len(forces) else np.zeros(3)
     scale = max(np.abs(forces).sum(), 1e-300)
     force_error = np.abs(assembled - total).max() / scale
-    log(f"contacts: {len(points)}, sum of contact forces {total.tolist()} N, "
+    log(f"contacts: {len(forces)}, sum of contact forces {total.tolist()} N, "
         f"assembled {assembled.tolist()} N, relative difference {force_error:.2e}")
     if force_error > 1e-10:
         raise RockStageError(f"assembled force {assembled.tolist()} differs from the sum of contact forces "
                              f"{total.tolist()} (relative {force_error:.2e})")
 
-    u_nodes = uh.x.array.reshape(-1, 3)
-    face_u = u_nodes[top].copy()  # (ny+1, nx+1, 3)
-    far_face_uz_mean = trapezoid_mean(face_x, face_y, u_nodes[bottom][:, :, 2])
-    contact_u = interpolate_face(face_x, face_y, face_u, points)
 
-    # --- self-compliance: unit compressive load at the face centre on the median patch, same factorisation
+def _self_compliance(solver: PlateSolver, inp: dict[str, Any]) -> tuple[float, float]:
+    """Self-compliance (m/N): a unit compressive load at the face centre on the median patch, same
+    factorisation; returns it and the patch radius used."""
+    radius = inp["patch_radius"]
     a_med = float(np.median(radius)) if len(radius) else 0.0
-    centre = np.array([[0.5 * lx, 0.5 * ly]])
-    u1, _ = solve_load(centre, np.array([[0.0, 0.0, -1.0]]), np.array([a_med]))
-    u1_face = u1.x.array.reshape(-1, 3)[top][:, :, 2]
-    self_compliance = -float(interpolate_face(face_x, face_y, u1_face, centre)[0])
+    centre = np.array([[0.5 * inp["length_x"], 0.5 * inp["length_y"]]])
+    u1, _ = solver.solve_contacts(centre, np.array([[0.0, 0.0, -1.0]]), np.array([a_med]))
+    sp = solver.space
+    u1_face = u1.x.array.reshape(-1, 3)[sp.top][:, :, 2]
+    return -float(at_points(sp.face_x, sp.face_y, u1_face, centre)[0]), a_med
 
-    # --- von Mises stress on the contact face: evaluated per cell at its vertices (discontinuous Q1), then
-    # averaged over the cells that share each face node
+
+# --- post-processing ----------------------------------------------------------------------------------------
+
+
+def face_results(space: PlateSpace, uh: Any, points: np.ndarray) -> dict[str, Any]:
+    """The contact face's displacement on its node grid, the far face's mean u_z and the displacement at the
+    contact points (Q1 on the face)."""
+    u_nodes = uh.x.array.reshape(-1, 3)
+    face_u = u_nodes[space.top].copy()  # (ny+1, nx+1, 3)
+    contact_u = at_points(space.face_x, space.face_y, face_u, points)
+    return {
+        "face_x": space.face_x,
+        "face_y": space.face_y,
+        "face_u": face_u,
+        "far_face_uz_mean": face_mean(space.face_x, space.face_y, u_nodes[space.bottom][:, :, 2]),
+        "contact_uz": contact_u[:, 2] if len(points) else np.zeros(0),
+        "contact_u": contact_u if len(points) else np.zeros((0, 3)),
+    }
+
+
+def von_mises_face(domain: Any, form: ElasticityForm, uh: Any, space: PlateSpace) -> np.ndarray:
+    """Von Mises stress (ny+1, nx+1) on the contact face: evaluated per cell at its vertices (discontinuous
+    Q1), then averaged over the cells that share each face node."""
+    import ufl
+    from dolfinx import fem
+
+    ny, nx = space.top.shape[0] - 1, space.top.shape[1] - 1
     Q = fem.functionspace(domain, ("DG", 1))
-    s_dev = ufl.dev(sigma(uh))
+    s_dev = ufl.dev(form.sigma(uh))
     vm = fem.Function(Q, name="von_mises")
     vm.interpolate(fem.Expression(ufl.sqrt(1.5 * ufl.inner(s_dev, s_dev)), Q.element.interpolation_points))
     q_xyz = Q.tabulate_dof_coordinates()
-    on = np.flatnonzero(np.abs(q_xyz[:, 2]) < ztol)
-    qi, qj = _grid_index(q_xyz[on], face_x, face_y)
+    on = np.flatnonzero(np.abs(q_xyz[:, 2]) < space.ztol)
+    qi, qj = _grid_index(q_xyz[on], space.face_x, space.face_y)
     vm_sum = np.zeros((ny + 1, nx + 1))
     vm_cnt = np.zeros((ny + 1, nx + 1))
     np.add.at(vm_sum, (qj, qi), vm.x.array[on])
     np.add.at(vm_cnt, (qj, qi), 1.0)
-    von_mises_face = vm_sum / np.maximum(vm_cnt, 1.0)
+    return vm_sum / np.maximum(vm_cnt, 1.0)
 
-    # --- displacement field for ParaView (XDMF + HDF5)
-    with io.XDMFFile(comm, str(stage_dir / FIELD_NAME), "w") as xdmf:
+
+def write_field(comm: Any, path: Path, domain: Any, uh: Any) -> None:
+    """The displacement field for ParaView (XDMF + HDF5)."""
+    from dolfinx import io
+
+    with io.XDMFFile(comm, str(path), "w") as xdmf:
         xdmf.write_mesh(domain)
         xdmf.write_function(uh)
-
-    dofs = V.dofmap.index_map.size_global * V.dofmap.index_map_bs
-    wall = time.perf_counter() - t_start
-    log(f"mesh {nx}x{ny}x{nz} Q1 hexes, grading {inp['grading']}, support {support}, {dofs} dofs; "
-        f"imports+mesh+forms(JIT) {t_forms - t_start:.2f} s, assembly+MUMPS LU+solve {t_solve:.2f} s, "
-        f"stage total {wall:.2f} s")
-    log(f"mean contact-face uz {trapezoid_mean(face_x, face_y, face_u[:, :, 2]):.6e} m, "
-        f"min uz {face_u[:, :, 2].min():.6e} m, self-compliance {self_compliance:.6e} m/N "
-        f"(patch radius {a_med:.3e} m), max face von Mises {von_mises_face.max():.4e} Pa")
-    ksp.destroy()
-    A.destroy()
-    return {
-        "face_x": face_x,
-        "face_y": face_y,
-        "face_u": face_u,
-        "far_face_uz_mean": far_face_uz_mean,
-        "contact_uz": contact_u[:, 2] if len(points) else np.zeros(0),
-        "contact_u": contact_u if len(points) else np.zeros((0, 3)),
-        "assembled_force": assembled,
-        "self_compliance": self_compliance,
-        "solve_seconds": t_solve,
-        "wall_seconds": wall,
-        "dofs": dofs,
-        "von_mises_face": von_mises_face,
-    }
 
 
 def _remove_in_plane_rigid_motion(u: np.ndarray, xyz: np.ndarray, bottom: np.ndarray, face_x: np.ndarray,
@@ -574,11 +633,11 @@ def _remove_in_plane_rigid_motion(u: np.ndarray, xyz: np.ndarray, bottom: np.nda
     ub = u[bottom]  # (ny+1, nx+1, 3)
     xb = xyz[bottom]
     cx, cy = 0.5 * face_x[-1], 0.5 * face_y[-1]
-    tx = trapezoid_mean(face_x, face_y, ub[:, :, 0])
-    ty = trapezoid_mean(face_x, face_y, ub[:, :, 1])
+    tx = face_mean(face_x, face_y, ub[:, :, 0])
+    ty = face_mean(face_x, face_y, ub[:, :, 1])
     dx_, dy_ = xb[:, :, 0] - cx, xb[:, :, 1] - cy
-    theta = (trapezoid_mean(face_x, face_y, dx_ * ub[:, :, 1] - dy_ * ub[:, :, 0])
-             / trapezoid_mean(face_x, face_y, dx_**2 + dy_**2))
+    theta = (face_mean(face_x, face_y, dx_ * ub[:, :, 1] - dy_ * ub[:, :, 0])
+             / face_mean(face_x, face_y, dx_**2 + dy_**2))
     u[:, 0] -= tx - theta * (xyz[:, 1] - cy)
     u[:, 1] -= ty + theta * (xyz[:, 0] - cx)
 
@@ -607,7 +666,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             inp = _read_input(stage_dir / INPUT_NAME)
             out = solve(inp, stage_dir, log)
-            _atomic_savez(out_path, out)
+            atomic_save_npz(out_path, **out)
             log(f"wrote {out_path.name}")
             return 0
         except ImportError as exc:

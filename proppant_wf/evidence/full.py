@@ -4,13 +4,16 @@ For a small study only: each series' case - with its overrides, its conditions a
 (mechanisms and free scales, as the fast path builds them) - is run through the chain with its closure
 pressures set to the series' measured ones, in a run directory per series (default ``<study dir>/runs/<series>``;
 every stage is content-hashed there, so a rerun is served from the cache and a model variant that leaves a
-series' case unchanged reuses its stages). The run's aperture (``width_mm``) and lattice-Boltzmann conductivity
-take the place of the fast model's predictions; the residual and failure analysis is the same.
+series' case unchanged reuses its stages). The run's SI summary (:func:`proppant_wf.results.summary.summarize`:
+the aperture and the lattice-Boltzmann conductivity at each closure step) gives a
+:class:`~proppant_wf.models.prediction.Prediction` of fidelity ``full`` that takes the place of the fast model's;
+the residual and failure analysis is the same.
 
 What the chain represents (:func:`proppant_wf.mechanisms.in_solver_chain`): ``embedment`` intrinsically (Hertz
-contacts with the rock's modulus, the FE plates when coupled) and every mechanism with an ``apply_to_case``
-hook (``softening``: the rock modulus at the series' soak time); the free scale ``rock_modulus_scale``
-multiplies the rock's modulus. Every other mechanism in the model is left out of the chain's case and
+contacts with the rock's modulus, the FE plates when coupled) and every mechanism that declares chain hooks
+(``softening``: the rock modulus at the series' soak time), which ``pipeline.run`` applies at their call
+sites; the free scale ``rock_modulus_scale`` multiplies the rock's modulus. Every other mechanism in the
+model is left out of the chain's case and
 reported as "not in the solver chain yet - fast model only"; ``conductivity_scale`` (a factor on the fast
 model's Kozeny-Carman) is not applied to the lattice-Boltzmann flow, and says so.
 
@@ -25,25 +28,28 @@ import copy
 import dataclasses
 import math
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from proppant_wf import case as case_mod
 from proppant_wf import mechanisms as mech_mod
-from proppant_wf.case import units
+from proppant_wf.case import Case, CaseError, materials, units
 from proppant_wf.evidence.calibrate import series_mechanisms, series_residuals
+from proppant_wf.evidence.diagnose import BIC_THRESHOLD
 from proppant_wf.evidence.measurements import Series, Study, StudyError
+from proppant_wf.models.prediction import Prediction
+from proppant_wf.results.summary import RunSummary, summarize
+from proppant_wf.workflow import pipeline
 
 DEFAULT_MAX_RUNS = 12
 MAX_RUNS_LIMIT = 10_000
-MDFT = units.UNITS["conductivity"]["mD*ft"]
 
-# why a built-in is not in the chain yet (a plugin without apply_to_case gets the generic line)
+# why a built-in is not in the chain yet (a plugin without chain hooks gets the generic line)
 NOT_IN_CHAIN_WHY = {
     "crushing": "the DEM does not replace crushed grains between load increments yet",
-    "roughness": "the DEM and FE plates have flat faces; plate_geometry is not wired into the chain yet",
+    "roughness": "the DEM and FE plates have flat faces; no plate_faces hook yet",
     "fines": "the flow stage does not apply fines to the pore space or the permeability yet",
     "plasticity": "the FE rock plates are linear elastic",
     "creep": "the chain has no time at pressure",
@@ -54,22 +60,9 @@ FAST_ONLY_SCALES = {
 
 
 def not_in_chain_line(name: str) -> str:
+    """The one line that says a mechanism is in the fast model only (and why, for a built-in)."""
     why = NOT_IN_CHAIN_WHY.get(name)
     return f"{name}: not in the solver chain yet — fast model only" + (f" ({why})" if why else "")
-
-
-@dataclass
-class ChainPrediction:
-    """The chain's width and conductivity at each measurement point (NaN where the chain gives none)."""
-
-    pressure: np.ndarray
-    time: np.ndarray
-    width: np.ndarray
-    conductivity: np.ndarray
-    initial_width: float
-    embedment_depth: np.ndarray  # m, the paper's: width reduction (less the rigid-plate one for a multilayer)
-    porosity: np.ndarray
-    run: dict[str, Any] = field(default_factory=dict)
 
 
 def run_pressures(series: Series) -> list[float]:
@@ -96,9 +89,8 @@ def check_budget(study: Study, variants: int, max_runs: int, command: str) -> in
     return need
 
 
-def _rock_source(rock) -> dict[str, Any]:
-    from proppant_wf.case import materials
-
+def _rock_source(rock: materials.Rock) -> dict[str, Any]:
+    """The ``rock:`` section that reproduces ``rock`` (its preset, if any, and every property, in SI)."""
     out: dict[str, Any] = {}
     if rock.name in materials.ROCKS:
         out["preset"] = rock.name
@@ -108,26 +100,55 @@ def _rock_source(rock) -> dict[str, Any]:
     return out
 
 
+def _measured_case(series: Series, where: str) -> Case:
+    """The series' case, as the study loaded it, at the series' distinct measured closure pressures.
+
+    The pressures get the case's own checks of ``closure_pressures`` (range, order) and of the seating
+    pressure below the first one; the case is not rebuilt from its YAML.
+    """
+    given = [f"{p!r} Pa" for p in run_pressures(series)]
+    try:
+        pressures = case_mod._pressures(given)
+        if series.case.dem.seating_pressure >= pressures[0]:
+            raise CaseError(f"dem.seating_pressure: {series.case.dem.seating_pressure / 1e6:g} MPa must be below "
+                            f"the first closure pressure ({pressures[0] / 1e6:g} MPa)")
+    except CaseError as exc:
+        raise StudyError(f"{where}: --fidelity full runs the measured closure pressures: {exc}") from None
+    return dataclasses.replace(series.case, name=series.name, closure_pressures=pressures, mechanisms={})
+
+
+def _chain_source(series: Series, case: Case) -> dict[str, Any]:
+    """The YAML of the chain's case (provenance in ``results.h5``): the series' case file with the measured
+    pressures, no ``mechanisms:`` (their effects are in the inputs) and the changed rock and grain moduli."""
+    source = copy.deepcopy(series.case.source)
+    source["name"] = case.name
+    source["closure_pressures"] = [f"{p!r} Pa" for p in case.closure_pressures]
+    source.pop("mechanisms", None)
+    if case.rock != series.case.rock:
+        source["rock"] = _rock_source(case.rock)
+    for attr in ("youngs_modulus", "poisson_ratio"):
+        if getattr(case.proppant, attr) != getattr(series.case.proppant, attr):
+            prop = source.get("proppant", {})
+            prop = {"type": prop} if isinstance(prop, str) else dict(prop)
+            prop[attr] = f"{getattr(case.proppant, attr)!r} Pa" if attr == "youngs_modulus" \
+                else getattr(case.proppant, attr)
+            source["proppant"] = prop
+    return source
+
+
 def chain_case(series: Series, mechs: dict[str, dict[str, float]], scales: dict[str, float] | None = None,
-               index: int = 0) -> tuple[Any, dict[str, Any]]:
+               index: int = 0) -> tuple[Case, dict[str, Any]]:
     """The case the chain runs for ``series`` under the model (``mechs``, ``scales``), and what was done.
 
-    Returns ``(case, info)``, info: ``applied`` (mechanisms in the chain), ``not_in_chain`` (lines for the
-    others), ``notes`` (scales not applied), ``rock_youngs_modulus`` (Pa).
+    Returns ``(case, info)``: the case with the mechanisms' case and material hooks applied; info:
+    ``mechanisms`` (``[(mechanism, params)]`` in the chain, whose other hooks ``pipeline.run`` calls during the
+    run), ``applied`` (their names), ``not_in_chain`` (lines for the others), ``notes`` (scales not applied),
+    ``rock_youngs_modulus`` (Pa).
     """
-    from proppant_wf import case as case_mod
-
     scales = scales or {}
     where = f"series[{index}] ({series.name})"
-    data = copy.deepcopy(series.case.source)
-    data["name"] = series.name
-    data.pop("mechanisms", None)  # their effects are baked into the inputs below; the chain reads none
-    data["closure_pressures"] = [f"{p!r} Pa" for p in run_pressures(series)]
-    try:
-        case = case_mod.from_dict(data)
-    except case_mod.CaseError as exc:
-        raise StudyError(f"{where}: --fidelity full runs the measured closure pressures: {exc}") from None
-    applied, missing, notes = [], [], []
+    case = _measured_case(series, where)
+    applied, missing, notes, chained = [], [], [], []
     scale = float(scales.get("rock_modulus_scale", 1.0))
     if scale != 1.0:
         case = mech_mod.case_with_material(case, {"rock_youngs_modulus": case.rock.youngs_modulus * scale})
@@ -140,89 +161,99 @@ def chain_case(series: Series, mechs: dict[str, dict[str, float]], scales: dict[
         for prm in mech.parameters:
             if prm.condition and prm.name in series.conditions:
                 params[prm.name] = series.conditions[prm.name]
-        new = mech.apply_to_case(case, params) if mech_mod.in_solver_chain(mech) else None
-        if new is None:
+        if not mech_mod.in_solver_chain(mech):
             missing.append(not_in_chain_line(mech.name))
             continue
-        case = new
+        chained.append((mech, params))
         applied.append(mech.name)
+    case = mech_mod.ChainPlan(tuple(chained)).apply_to_case(case)  # their case and material hooks
     if not case.rock.youngs_modulus > 0 or not math.isfinite(case.rock.youngs_modulus):
         raise StudyError(f"{where}: rock.youngs_modulus {case.rock.youngs_modulus!r} Pa after the model's "
                          f"mechanisms; must be a finite number > 0")
-    source = copy.deepcopy(case.source)
-    source.pop("mechanisms", None)
-    if case.rock != series.case.rock:
-        source["rock"] = _rock_source(case.rock)
-    for attr in ("youngs_modulus", "poisson_ratio"):
-        if getattr(case.proppant, attr) != getattr(series.case.proppant, attr):
-            prop = source.get("proppant", {})
-            prop = {"type": prop} if isinstance(prop, str) else dict(prop)
-            prop[attr] = f"{getattr(case.proppant, attr)!r} Pa" if attr == "youngs_modulus" \
-                else getattr(case.proppant, attr)
-            source["proppant"] = prop
-    case = dataclasses.replace(case, mechanisms={}, source=source)
-    return case, {"applied": applied, "not_in_chain": missing, "notes": notes,
+    case = dataclasses.replace(case, mechanisms={}, source=_chain_source(series, case))
+    return case, {"mechanisms": chained, "applied": applied, "not_in_chain": missing, "notes": notes,
                   "rock_youngs_modulus": case.rock.youngs_modulus}
+
+
+def chain_prediction(series: Series, summary: RunSummary, run: dict[str, Any] | None = None) -> Prediction:
+    """The chain's prediction at the series' measurement points, from the run's SI summary: each point takes
+    the closure step at its pressure (NaN conductivity where the run had no flow stage)."""
+    d = series.data
+    idx = np.array([int(np.argmin(np.abs(summary.closure_pressure - p))) for p in d.pressure], dtype=int)
+
+    def at(values: np.ndarray) -> np.ndarray:
+        """The values of the closure steps at the measurement points."""
+        return np.asarray(values, dtype=float)[idx]
+
+    none = np.full(idx.size, np.nan)  # what the chain does not compute
+    return Prediction(fidelity="full", pressure=d.pressure, time=d.time_h * 3600.0, width=at(summary.aperture),
+                      initial_width=float(summary.initial_aperture[0]) if len(summary) else float("nan"),
+                      conductivity=at(summary.conductivity), permeability=at(summary.permeability),
+                      porosity=at(summary.porosity), embedment=none, embedment_depth=at(summary.embedment_depth),
+                      crushed=none.copy(), plate_compression=at(summary.transducer_width - summary.aperture),
+                      run=run or {})
+
+
+def _chain_warnings(series: Series, summary: RunSummary) -> list[str]:
+    """What the run did not achieve: DEM steps that did not hold, a coupling that did not converge, a flow
+    stage that did not run where the series has measured conductivities."""
+    out = []
+    pressures = units.convert(summary.closure_pressure, "MPa", "pressure").tolist()
+    for p, held, converged in zip(pressures, summary.quasi_static, summary.coupling_converged, strict=True):
+        if not held:
+            out.append(f"{series.name} at {p:g} MPa: the DEM step did not hold quasi-statically within "
+                       f"dem.max_steps")
+        if summary.coupled and not converged:
+            out.append(f"{series.name} at {p:g} MPa: the rock-plate coupling did not converge")
+    if series.data.has_conductivity and not summary.has_flow:
+        out.append(f"{series.name}: the case's flow stage is off (flow.enabled: false); "
+                   f"its conductivity is not compared")
+    return out
+
+
+def _steps_log(summary: RunSummary) -> list[dict[str, Any]]:
+    """The run's closure steps for the JSON log, in the units of the report (MPa, mm, mD*ft)."""
+    columns = zip(units.convert(summary.closure_pressure, "MPa", "pressure").tolist(),
+                  units.convert(summary.aperture, "mm", "length").tolist(),
+                  units.convert(summary.conductivity, "mD*ft", "conductivity").tolist(),
+                  np.asarray(summary.quasi_static, dtype=bool).tolist(), strict=True)
+    return [{"closure_pressure_MPa": p, "width_mm": w, "conductivity_mD_ft": k, "quasi_static": q}
+            for p, w, k, q in columns]
 
 
 class ChainPredictor:
     """Predictions of the solver chain for the series of a study, each run in ``runs/<series>``."""
 
-    def __init__(self, study: Study, runs: Path | None = None, progress=None) -> None:
+    def __init__(self, study: Study, runs: Path | None = None, progress: pipeline.Progress | None = None) -> None:
         self.study = study
         self.runs = Path(runs) if runs is not None else study.path.parent / "runs"
         self.progress = progress
         self.log: list[dict[str, Any]] = []
 
-    def run_case(self, case, out: Path) -> tuple[list[dict[str, Any]], bool, bool, bool]:
-        """Run ``case`` in ``out`` through ``pipeline.run``: (results rows, all cached, coupled, flow ran)."""
-        from proppant_wf import results
-        from proppant_wf.workflow import pipeline
-
+    def run_case(self, case: Case, out: Path, mechanisms: list | None = None) -> tuple[RunSummary, bool]:
+        """Run ``case`` in ``out`` through ``pipeline.run`` with ``mechanisms`` (``[(mechanism, params)]``, whose
+        case and material hooks are already in ``case``): (the run's SI summary, every stage cached)."""
         progress = self.progress or pipeline.Progress(quiet=True)
         progress.note(f"{case.name}: {len(case.closure_pressures)} closure pressures through the solver chain "
                       f"in {out}")
-        run = pipeline.run(case, out, progress)
-        records = [run.pack, run.seating, *run.steps, *run.reference, *run.flow]
-        return results.rows(run), all(r.cached for r in records), run.coupled, bool(run.flow)
+        run = pipeline.run(case, out, progress, mechanisms=list(mechanisms or []), case_hooks_applied=True)
+        return summarize(run), all(r.cached for r in run.records)
 
-    def __call__(self, series: Series, mechs, scales=None) -> ChainPrediction:
+    def __call__(self, series: Series, mechs: dict[str, dict[str, float]],
+                 scales: dict[str, float] | None = None) -> Prediction:
         index = self.study.series.index(series)
         case, info = chain_case(series, mechs, scales, index)
         out = self.runs / series.name
         t0 = time.perf_counter()
-        rows, cached, coupled, has_flow = self.run_case(case, out)
+        summary, cached = self.run_case(case, out, info["mechanisms"])
         seconds = time.perf_counter() - t0
-        step_p = np.array([r["closure_pressure_MPa"] * 1e6 for r in rows])
-        width_s = np.array([r["width_mm"] * 1e-3 for r in rows])
-        cond_s = np.array([float(r["conductivity_mD_ft"]) * MDFT for r in rows])
-        emb_s = np.array([r["embedment_depth_mm"] * 1e-3 for r in rows])
-        por_s = np.array([float(r["porosity"]) for r in rows])
-        d = series.data
-        idx = np.array([int(np.argmin(np.abs(step_p - p))) for p in d.pressure])
-        warnings = []
-        for r in rows:
-            if not r["quasi_static"]:
-                warnings.append(f"{series.name} at {r['closure_pressure_MPa']:g} MPa: the DEM step did not hold "
-                                f"quasi-statically within dem.max_steps")
-            if coupled and not r["coupling_converged"]:
-                warnings.append(f"{series.name} at {r['closure_pressure_MPa']:g} MPa: the rock-plate coupling "
-                                f"did not converge")
-        if d.has_conductivity and not has_flow:
-            warnings.append(f"{series.name}: the case's flow stage is off (flow.enabled: false); "
-                            f"its conductivity is not compared")
-        entry = {"series": series.name, "run_dir": str(out), "solver_runs": len(rows), "seconds": round(seconds, 2),
-                 "cached": cached, "rock_youngs_modulus_GPa": case.rock.youngs_modulus / 1e9, "coupled": coupled,
-                 "applied": info["applied"], "not_in_chain": info["not_in_chain"],
-                 "notes": info["notes"] + warnings,
-                 "steps": [{"closure_pressure_MPa": r["closure_pressure_MPa"], "width_mm": r["width_mm"],
-                            "conductivity_mD_ft": r["conductivity_mD_ft"], "quasi_static": r["quasi_static"]}
-                           for r in rows]}
+        entry = {"series": series.name, "run_dir": str(out), "solver_runs": len(summary),
+                 "seconds": round(seconds, 2), "cached": cached,
+                 "rock_youngs_modulus_GPa": units.convert(case.rock.youngs_modulus, "GPa", "pressure"),
+                 "coupled": summary.coupled, "applied": info["applied"], "not_in_chain": info["not_in_chain"],
+                 "notes": info["notes"] + _chain_warnings(series, summary), "steps": _steps_log(summary)}
         self.log.append(entry)
-        return ChainPrediction(pressure=d.pressure, time=d.time_h * 3600.0, width=width_s[idx],
-                               conductivity=cond_s[idx] if has_flow else np.full(d.pressure.size, np.nan),
-                               initial_width=float(rows[0]["initial_width_mm"]) * 1e-3 if rows else float("nan"),
-                               embedment_depth=emb_s[idx], porosity=por_s[idx], run=entry)
+        return chain_prediction(series, summary, entry)
 
 
 def summary(log: list[dict[str, Any]]) -> dict[str, Any]:
@@ -237,7 +268,8 @@ def summary(log: list[dict[str, Any]]) -> dict[str, Any]:
             "fast_model_only": lines}
 
 
-def evaluate(study: Study, mechs, scales, predictor: ChainPredictor) -> dict[str, Any]:
+def evaluate(study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, float] | None,
+             predictor: ChainPredictor) -> dict[str, Any]:
     """chi^2, points and rmse of one model through the chain (points the chain predicts)."""
     start = len(predictor.log)
     chi2, n = 0.0, 0
@@ -250,8 +282,8 @@ def evaluate(study: Study, mechs, scales, predictor: ChainPredictor) -> dict[str
     return {"chi2": chi2, "n": n, "rmse": math.sqrt(chi2 / max(1, n)), **summary(predictor.log[start:])}
 
 
-def diagnose_full(study: Study, fast_result: dict[str, Any], max_runs: int = DEFAULT_MAX_RUNS, runs=None,
-                  progress=None) -> dict[str, Any]:
+def diagnose_full(study: Study, fast_result: dict[str, Any], max_runs: int = DEFAULT_MAX_RUNS,
+                  runs: Path | None = None, progress: pipeline.Progress | None = None) -> dict[str, Any]:
     """Confirm the fast model's diagnosis on the full model.
 
     Candidates: the verdict, or both candidates of an ambiguity, or - with a null verdict - the best-ranked
@@ -260,8 +292,6 @@ def diagnose_full(study: Study, fast_result: dict[str, Any], max_runs: int = DEF
     (Delta BIC_full = chi2_full_after - chi2_full_before + k ln n < ``BIC_THRESHOLD``); a null verdict is
     confirmed when the best-ranked candidate is not. Candidates the chain cannot represent are reported so.
     """
-    from proppant_wf.evidence.diagnose import BIC_THRESHOLD
-
     fits = fast_result["fits"]
     before = fast_result["before"]
     if fast_result["verdict"]:

@@ -33,6 +33,8 @@ import yaml
 
 from proppant_wf import case as case_mod
 from proppant_wf.case import CaseError, units
+from proppant_wf.case.base import load_base
+from proppant_wf.errors import StudyError  # defined in the one error tree, exported here
 
 FREE_PARAMETERS = {
     # name: (bounds, default, log) - multipliers shared by all series of a study
@@ -46,10 +48,6 @@ _WIDTH = {"width_mm": 1e-3, "width_um": 1e-6, "width_in": units.INCH}
 _COND = {"conductivity_mD_ft": units.UNITS["conductivity"]["mD*ft"],
          "conductivity_um2_cm": units.UNITS["conductivity"]["um2*cm"],
          "conductivity_D_ft": units.UNITS["conductivity"]["D*ft"]}
-
-
-class StudyError(CaseError):
-    """An invalid study or measurement file (one line naming the field)."""
 
 
 @dataclass
@@ -215,16 +213,7 @@ def load_study(path: str | Path) -> Study:
         if key not in allowed:
             raise StudyError(f"{key}: unknown study field; allowed: {', '.join(sorted(allowed))}")
     root = path.parent
-    base: dict[str, Any] = {}
-    if "base" in data:
-        if isinstance(data["base"], dict):
-            base = data["base"]
-        else:
-            base_path = root / str(data["base"])
-            try:
-                base = yaml.safe_load(base_path.read_text()) or {}
-            except OSError:
-                raise StudyError(f"base: case file {str(base_path)!r} cannot be read") from None
+    base = load_base(data.get("base"), root, StudyError)
     free = data.get("free", []) or []
     if not isinstance(free, list):
         raise StudyError(f"free: must be a list; allowed entries: {', '.join(FREE_PARAMETERS)}")

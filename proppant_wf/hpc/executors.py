@@ -4,6 +4,7 @@ Layout of a sweep directory::
 
     <root>/sweep.json            the expanded points
     <root>/points/<name>/case.yaml, task.log, status.json, run/   (run/ is a normal pwf run directory)
+    <root>/stages/               the stage store all points share (run/stages/* link into it)
 """
 
 from __future__ import annotations

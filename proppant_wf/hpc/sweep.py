@@ -31,6 +31,7 @@ import numpy as np
 import yaml
 
 from proppant_wf.case import CaseError, from_dict, units
+from proppant_wf.case.base import load_base
 from proppant_wf.workflow.workspace import data_hash
 
 _SAFE = re.compile(r"^[A-Za-z0-9_.-]+$")
@@ -72,7 +73,7 @@ def load(path: str | Path) -> Sweep:
     name = str(data.get("name", path.stem))
     if not _SAFE.match(name):
         raise CaseError(f"name: {name!r} may contain only letters, digits, '_', '-' and '.'")
-    base = _base_case(data, path)
+    base = load_base(data.get("base"), path.parent)
     if ("grid" in data) == ("design" in data):
         raise CaseError("grid: give exactly one of grid or design")
     assignments = _grid(data["grid"]) if "grid" in data else _design(data["design"])
@@ -90,22 +91,6 @@ def load(path: str | Path) -> Sweep:
             raise CaseError(f"point {index} ({', '.join(f'{k}={v}' for k, v in values.items())}): {exc}") from None
         points.append(Point(index, point_name, values, case_data, data_hash(case_data)[:12]))
     return Sweep(name, path, tuple(points), {k: data.get(k, {}) or {} for k in ("slurm", "pbs", "local")})
-
-
-def _base_case(data: dict[str, Any], path: Path) -> dict[str, Any]:
-    base = data.get("base")
-    if base is None:
-        return {}
-    if isinstance(base, dict):
-        return copy.deepcopy(base)
-    base_path = (path.parent / str(base)).resolve()
-    try:
-        loaded = yaml.safe_load(base_path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise CaseError(f"base: {str(base)!r} cannot be read ({exc})") from None
-    if not isinstance(loaded, dict):
-        raise CaseError(f"base: {str(base)!r} is not a case mapping")
-    return loaded
 
 
 def _grid(grid: Any) -> list[dict[str, Any]]:

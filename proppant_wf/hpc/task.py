@@ -3,6 +3,8 @@
 Every executor launches exactly this command, so the stage cache makes a resubmission redo only
 what is not done. The task writes ``task.log`` (the run's output) and, at the end, ``status.json``
 (exit code and times) atomically; a task without ``status.json`` is running, queued or was killed.
+All points of a sweep share one stage store, ``<sweep dir>/stages`` (``pwf run --stage-store``), so points
+that differ only downstream (e.g. in ``flow.voxel``) compute their pack and DEM stages once.
 """
 
 from __future__ import annotations
@@ -16,6 +18,19 @@ from pathlib import Path
 from proppant_wf.workflow.workspace import atomic_write_text
 
 
+def stage_store(point_dir: Path) -> Path | None:
+    """The sweep's shared stage store for a point at ``<sweep dir>/points/<name>`` (None elsewhere)."""
+    point_dir = Path(point_dir).absolute()
+    return point_dir.parent.parent / "stages" if point_dir.parent.name == "points" else None
+
+
+def run_command(point_dir: Path) -> list[str]:
+    """The ``pwf run`` command of a point (built here: nothing from the sweep file names a program)."""
+    store = stage_store(point_dir)
+    return [sys.executable, "-m", "proppant_wf.cli", "run", str(point_dir / "case.yaml"),
+            "--out", str(point_dir / "run"), *(["--stage-store", str(store)] if store else [])]
+
+
 def run_task(point_dir: Path) -> int:
     """Run the point's case into ``point_dir/run``; return the exit code of ``pwf run``."""
     point_dir = Path(point_dir)
@@ -25,8 +40,7 @@ def run_task(point_dir: Path) -> int:
     with open(point_dir / "task.log", "a") as log:
         log.write(f"--- task started {time.strftime('%Y-%m-%dT%H:%M:%S')}\n")
         log.flush()
-        proc = subprocess.run([sys.executable, "-m", "proppant_wf.cli", "run", str(point_dir / "case.yaml"),
-                               "--out", str(point_dir / "run")], stdout=log, stderr=subprocess.STDOUT, check=False)
+        proc = subprocess.run(run_command(point_dir), stdout=log, stderr=subprocess.STDOUT, check=False)
     atomic_write_text(status, json.dumps({"returncode": proc.returncode, "started": started,
                                           "finished": time.time()}))
     return proc.returncode

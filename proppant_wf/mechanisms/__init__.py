@@ -3,15 +3,14 @@
 A mechanism is one module that declares its parameters (:class:`Parameter`: name, unit, bounds,
 default, prior) and acts only through hooks:
 
-* solver chain: :meth:`Mechanism.material` (material properties before a run),
-  :meth:`Mechanism.between_increments` (the particle set between load increments, e.g. crushing),
-  :meth:`Mechanism.plate_geometry` (the fracture faces), :meth:`Mechanism.pore_space` and
-  :meth:`Mechanism.permeability` (the flow stage);
-* solver chain through the case: :meth:`Mechanism.apply_to_case` - the case the chain runs with the
-  effect at given parameters, for an effect that changes only inputs the chain already uses (softening:
-  the rock's Young's modulus). A mechanism that overrides it is *in the solver chain*
-  (:func:`in_solver_chain`); full-fidelity evidence (``pwf compare|diagnose --fidelity full``) applies
-  it and reports every other one as "not in the solver chain yet - fast model only";
+* solver chain (:mod:`proppant_wf.mechanisms.hooks`: when each is called and the data it gets):
+  :meth:`Mechanism.apply_to_case` and :meth:`Mechanism.material` (before a run),
+  :meth:`Mechanism.plate_faces` (the fracture faces before the DEM sees them),
+  :meth:`Mechanism.between_increments` (the grain set with per-grain stress after each closure pressure),
+  :meth:`Mechanism.pore_space` (the solid fraction before the flow solve) and
+  :meth:`Mechanism.permeability` (after it). A mechanism lists the hooks it implements in ``chain_hooks``;
+  one that lists none is not in the solver chain (:func:`in_solver_chain`): ``pwf run`` refuses a case
+  naming it (:func:`chain_plan`), ``pwf compare|diagnose`` use it at ``--fidelity fast`` only;
 * fast model (:mod:`proppant_wf.models.fast`): :meth:`Mechanism.fast_material`, :meth:`Mechanism.fast_load`,
   :meth:`Mechanism.fast_embedment`, :meth:`Mechanism.fast_pore`.
 
@@ -35,6 +34,7 @@ from importlib import metadata
 from typing import Any
 
 from proppant_wf.case import units
+from proppant_wf.mechanisms import hooks
 
 ENTRY_POINT_GROUP = "proppant_wf.mechanisms"
 BUILTINS = ("embedment", "crushing", "softening", "roughness", "fines", "plasticity", "creep")
@@ -112,36 +112,45 @@ class Mechanism:
     def fitted(self) -> tuple[Parameter, ...]:
         return tuple(p for p in self.parameters if p.fit and not p.condition)
 
-    # -- solver-chain hooks ---------------------------------------------------------------------------
+    # -- solver-chain hooks (mechanisms/hooks.py: when the chain calls each, and its data) -------------
+    # The hooks a mechanism implements in the solver chain, by name (hooks.CHAIN_HOOKS, or hooks.INTRINSIC
+    # for an effect the solvers are by themselves). Declared, so that a case naming a mechanism the chain
+    # cannot run is refused up front; checked against the overridden methods when the class is made.
+    chain_hooks: tuple[str, ...] = ()
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        _check_declared_hooks(cls)
+
+    def apply_to_case(self, case, params: dict[str, float]):
+        """The case the chain runs with this effect at ``params`` (SI), as a new Case; ``case`` is unchanged.
+
+        The base applies :meth:`material` (when declared); override it for an effect that changes other
+        case inputs the chain already uses.
+        """
+        if hooks.MATERIAL not in self.chain_hooks:
+            return case
+        return case_with_material(case, self.material(material_props(case), params))
+
     def material(self, props: dict[str, Any], params: dict[str, float]) -> dict[str, Any]:
         """Material properties (``rock_youngs_modulus``, ``proppant_youngs_modulus``, ...) before a run."""
         return props
 
-    def between_increments(self, particles: dict[str, Any], params: dict[str, float]) -> dict[str, Any]:
-        """The particle set between load increments (``centers`` (N,3), ``radii`` (N,), ``stress`` (N,))."""
-        return particles
+    def plate_faces(self, faces: hooks.PlateFaces, params: dict[str, float]) -> hooks.PlateFaces:
+        """The two contact faces before the DEM (and the FE plates) see them."""
+        return faces
 
-    def plate_geometry(self, heights, params: dict[str, float], rng=None):
-        """Face heights (m) on a grid: the plate geometry."""
-        return heights
+    def between_increments(self, grains: hooks.GrainSet, params: dict[str, float]) -> hooks.GrainSet:
+        """The grain set after one closure pressure's hold (per-grain stress from all contacts, Eq. 3)."""
+        return grains
 
-    def pore_space(self, solid, params: dict[str, float]):
-        """The voxelized pore space (boolean solid mask) before the flow solve."""
-        return solid
+    def pore_space(self, pores: hooks.PoreSpaceField, params: dict[str, float]) -> hooks.PoreSpaceField:
+        """The voxelized pore space (solid fraction per voxel) before the flow solve."""
+        return pores
 
-    def permeability(self, k: float, params: dict[str, float], state: dict[str, Any]) -> float:
-        """The permeability (m^2) after the flow solve."""
+    def permeability(self, k: hooks.Permeability, params: dict[str, float]) -> hooks.Permeability:
+        """The permeability after the flow solve."""
         return k
-
-    def apply_to_case(self, case, params: dict[str, float]):
-        """The case the solver chain should run to show this effect at ``params`` (SI, conditions filled in),
-        as a new :class:`proppant_wf.case.Case` (``dataclasses.replace``); ``case`` itself is not changed.
-
-        Override it only when the chain represents the effect: intrinsically (``embedment``: return the case
-        unchanged) or because the effect acts only through case inputs the chain already uses (``softening``:
-        a lower rock modulus). The base returns ``None``: not in the solver chain (yet).
-        """
-        return None
 
     # -- fast-model hooks (state: proppant_wf.models.fast.State, arrays over the measurement points) ---------
     def fast_material(self, state, params: dict[str, float]) -> None:
@@ -161,8 +170,28 @@ class Mechanism:
 
 
 def in_solver_chain(mech: Mechanism) -> bool:
-    """Whether the solver chain represents ``mech`` (it overrides :meth:`Mechanism.apply_to_case`)."""
-    return type(mech).apply_to_case is not Mechanism.apply_to_case
+    """Whether the solver chain represents ``mech``: it declares chain hooks (or is intrinsic to the solvers)."""
+    return bool(mech.chain_hooks)
+
+
+def _check_declared_hooks(cls: type) -> None:
+    """A mechanism class declares exactly the chain hooks it overrides (an undeclared override would never be
+    called; a declared hook without its method would be a lie)."""
+    declared = set(cls.chain_hooks)
+    unknown = declared - set(hooks.CHAIN_HOOKS) - {hooks.INTRINSIC}
+    if unknown:
+        raise TypeError(f"{cls.__name__}.chain_hooks: unknown hook(s) {sorted(unknown)}; "
+                        f"known: {', '.join(hooks.CHAIN_HOOKS)}, {hooks.INTRINSIC}")
+    overridden = {h for h in hooks.CHAIN_HOOKS if getattr(cls, h) is not getattr(Mechanism, h)}
+    if hooks.CASE in overridden and hooks.CASE not in declared:
+        declared.add(hooks.CASE)  # an apply_to_case override is its own declaration
+        cls.chain_hooks = (*cls.chain_hooks, hooks.CASE)
+    if overridden - declared:
+        raise TypeError(f"{cls.__name__} overrides chain hook(s) {sorted(overridden - declared)} without "
+                        f"declaring them in chain_hooks")
+    missing = declared - overridden - {hooks.INTRINSIC, hooks.CASE}
+    if missing:
+        raise TypeError(f"{cls.__name__}.chain_hooks declares {sorted(missing)} but does not implement them")
 
 
 MATERIAL_FIELDS = {"rock_youngs_modulus": ("rock", "youngs_modulus"), "rock_poisson_ratio": ("rock", "poisson_ratio"),
@@ -277,3 +306,70 @@ def resolve(case, extra: dict[str, Any] | None = None) -> list[tuple[Mechanism, 
         out.append((mech, parse_params(mech, raw, case=case)))
     out.sort(key=lambda mp: (not mp[0].always_on))
     return out
+
+
+FAST_ONLY_CHOICES = ("refuse", "ignore")
+
+
+@dataclass(frozen=True)
+class ChainPlan:
+    """A case's mechanisms as the solver chain runs them: the active ones with their parameters (SI), and
+    the fast-only ones left out on request (``pwf run --fast-only-mechanisms ignore``)."""
+
+    active: tuple[tuple[Mechanism, dict[str, float]], ...]
+    left_out: tuple[str, ...] = ()
+
+    def at(self, hook: str) -> list[tuple[Mechanism, dict[str, float]]]:
+        """The active mechanisms that implement ``hook``, in the case's order (always-on ones first)."""
+        return [(m, p) for m, p in self.active if hook in m.chain_hooks]
+
+    def acting_on(self, hook_names: tuple[str, ...]) -> dict[str, dict[str, float]]:
+        """``{name: params}`` of the mechanisms acting through any of ``hook_names``: part of the keys of
+        the stages those hooks change, so that a changed mechanism reruns exactly those stages."""
+        return {m.name: dict(p) for m, p in self.active if set(m.chain_hooks) & set(hook_names)}
+
+    def apply_to_case(self, case):
+        """The case with every active mechanism's case and material hooks applied, in order."""
+        for mech, params in self.active:
+            if {hooks.CASE, hooks.MATERIAL} & set(mech.chain_hooks):
+                case = mech.apply_to_case(case, params)
+        return case
+
+    def record(self) -> dict[str, Any]:
+        """What the run applied and what it left out (written with the results)."""
+        return {"applied": {m.name: {"hooks": list(m.chain_hooks), "parameters": dict(p)} for m, p in self.active},
+                "left_out": list(self.left_out)}
+
+
+def not_in_chain_message(name: str) -> str:
+    """The one line that refuses a case naming a mechanism the solver chain does not represent."""
+    return (f"mechanisms.{name}: not in the solver chain yet; pwf compare/diagnose use it at --fidelity fast "
+            f"(pwf run --fast-only-mechanisms ignore runs the chain without it and records that)")
+
+
+def chain_plan(case, fast_only: str = "refuse", mechanisms=None) -> ChainPlan:
+    """The plan for running ``case`` through the solver chain, checked before any solver starts.
+
+    ``mechanisms``: ``[(mechanism, params_SI), ...]`` to use instead of the case's own section (the evidence
+    loop's fitted models). Raises :class:`~proppant_wf.errors.CaseError` (one line) for a mechanism the chain
+    cannot run, unless ``fast_only == "ignore"``, which leaves it out and records its name.
+    """
+    from proppant_wf.case import CaseError
+
+    if fast_only not in FAST_ONLY_CHOICES:
+        raise CaseError(f"--fast-only-mechanisms: {fast_only!r} is not allowed; "
+                        f"allowed: {', '.join(FAST_ONLY_CHOICES)}")
+    chosen = resolve(case) if mechanisms is None else list(mechanisms)
+    active, left_out = [], []
+    for mech, params in chosen:
+        if in_solver_chain(mech):
+            active.append((mech, params))
+        elif fast_only == "ignore":
+            left_out.append(mech.name)
+        else:
+            raise CaseError(not_in_chain_message(mech.name))
+    for mech, _ in active:
+        if hooks.PLATE_FACES in mech.chain_hooks and case.coupling.enabled:
+            raise CaseError(f"mechanisms.{mech.name}: changes the plate faces, which the coupled FE plates do not "
+                            f"take yet; set coupling.enabled: false to run it between rigid plates")
+    return ChainPlan(tuple(active), tuple(left_out))

@@ -60,8 +60,8 @@ class Crushing(Mechanism):
         c = state.crushed
         state.sauter = 1.0 / ((1.0 - c) / state.sauter + c / (SAUTER_FRAGMENTS * state.sauter))
 
-    # solver chain: replace crushed grains by four fragments (between load increments)
-    def between_increments(self, particles, params):
+    # the fragment rule, not yet a chain hook (the chain's crushing: issue 11)
+    def replace_crushed(self, particles, params):
         centers = np.asarray(particles["centers"], dtype=float)
         radii = np.asarray(particles["radii"], dtype=float)
         stress = np.asarray(particles["stress"], dtype=float)

@@ -1,14 +1,14 @@
 """``embedment`` (always on): elastic indentation of the rock faces under the grains.
 
 Solver chain: intrinsic - the DEM's Hertz contacts with the rock's modulus and, with ``coupling.enabled``,
-the rock stage's elastic FE plates under the DEM contact forces (``apply_to_case`` returns the case
-unchanged). Fast model: Hertz contact of a sphere on a half-space (done in :mod:`proppant_wf.models.fast`); this
+the rock stage's elastic FE plates under the DEM contact forces (``chain_hooks = (INTRINSIC,)``: nothing to
+call). Fast model: Hertz contact of a sphere on a half-space (done in :mod:`proppant_wf.models.fast`); this
 module has no parameters.
 """
 
 from __future__ import annotations
 
-from proppant_wf.mechanisms import Mechanism
+from proppant_wf.mechanisms import Mechanism, hooks
 
 
 class Embedment(Mechanism):
@@ -16,9 +16,7 @@ class Embedment(Mechanism):
     always_on = True
     parameters = ()
     doc = "Elastic (Hertz) indentation of the rock under each grain; always on."
-
-    def apply_to_case(self, case, params):
-        return case  # the chain's contacts and rock plates are this effect
+    chain_hooks = (hooks.INTRINSIC,)  # the chain's Hertz wall contacts and FE rock plates are this effect
 
 
 MECHANISM = Embedment

@@ -32,7 +32,8 @@ class Fines(Mechanism):
         state.fines = x
         state.sauter = 1.0 / ((1.0 - x) / state.sauter + x / (params["size_ratio"] * state.sauter))
 
-    def permeability(self, k, params, state):
+    def blocked_permeability(self, k, params, state):
+        """k with fines in the channels (not yet a chain hook: gray-LB fines in the chain are issue 11)."""
         sigma = state.get("grain_stress", 0.0)
         x = min(0.5, params["fines_yield"] * sigma / STRESS_REF)
         return k * ((1.0 - x) + x / params["size_ratio"]) ** -2

@@ -25,7 +25,8 @@ class Roughness(Mechanism):
         state.extra_aperture = state.extra_aperture + a
         state.n_wall = state.n_wall / (1.0 + 2.0 * a / (2.0 * state.radius))
 
-    def plate_geometry(self, heights, params, rng=None):
+    def rough_heights(self, heights, params, rng=None):
+        """Heights with random asperities (not yet a chain hook: rough faces in the chain are issue 12)."""
         rng = rng or np.random.default_rng(0)
         h = np.asarray(heights, dtype=float)
         return h + params["amplitude"] * rng.standard_normal(h.shape)

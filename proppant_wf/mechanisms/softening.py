@@ -4,7 +4,7 @@ E(t) = E0 [r + (1 - r) exp(-t / tau)], E0 the rock's modulus as given in the cas
 long-soak limit, tau = ``time_constant``. ``soak_time`` is a condition of the experiment (a study series
 gives it); the paper's Berea sandstone goes from 20 GPa (2 h) to 1 GPa (21 d), r ~ 0.05.
 
-Solver chain: through the case (``apply_to_case``) - the chain runs with the softened rock modulus E(t), which
+Solver chain: the ``material`` hook - the chain runs with the softened rock modulus E(t), which
 its Hertz contacts and FE plates already use.
 """
 
@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from proppant_wf.mechanisms import Mechanism, Parameter, case_with_material, material_props
+from proppant_wf.mechanisms import Mechanism, Parameter, hooks
 
 
 class Softening(Mechanism):
@@ -28,6 +28,7 @@ class Softening(Mechanism):
                   doc="time the plates soaked in the fluid before the test"),
     )
     doc = "Rock modulus falls with soak time (rock/fluid interaction)."
+    chain_hooks = (hooks.MATERIAL,)
 
     def factor(self, params) -> float:
         r, tau, t = params["modulus_ratio"], params["time_constant"], params["soak_time"]
@@ -37,9 +38,6 @@ class Softening(Mechanism):
         out = dict(props)
         out["rock_youngs_modulus"] = props["rock_youngs_modulus"] * self.factor(params)
         return out
-
-    def apply_to_case(self, case, params):
-        return case_with_material(case, self.material(material_props(case), params))
 
     def fast_material(self, state, params):
         state.rock_E = state.rock_E * self.factor(params)

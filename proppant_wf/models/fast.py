@@ -11,7 +11,8 @@ Steps (arrays over the points, vectorized):
    (n_c = 2 pi d_s n_w^2 u, Greenwood-Williamson); a thicker pack rearranges to seat, jams at
    JAMMED_POROSITY, and carries the load on n_w chains of L grains (n_w = WALL_CONTACT_FRACTION of a layer).
 3. Loads: F = p / (n_wall (1 - crushed)), solved self-consistently with the mechanisms' ``fast_load``.
-4. Hertz: sphere (E_p, nu_p) on a half-space (E_r, nu_r): approach delta = (9 F^2 / (16 E*^2 R))^(1/3),
+4. Hertz (physics/hertz.py): sphere (E_p, nu_p) on a half-space (E_r, nu_r): approach
+   delta = (9 F^2 / (16 E*^2 R))^(1/3),
    1/E* = (1-nu_r^2)/E_r + (1-nu_p^2)/E_p; the rock's share (1-nu_r^2)/E_r * E* is the embedment.
    Grain-grain contacts (E*_pp = E_p / (2(1-nu_p^2)), R/2) compress a multilayer's columns in series.
 5. Width: w = w0 + extra aperture - 2 (embedment + grain flattening) (monolayer) or - u (multilayer).
@@ -35,6 +36,8 @@ import numpy as np
 
 from proppant_wf import mechanisms as mech_mod
 from proppant_wf.chain.pack import LOOSE_FRACTION
+from proppant_wf.models.prediction import Prediction
+from proppant_wf.physics import hertz
 
 KOZENY_CARMAN = 180.0  # Carman's constant: Kozeny constant 5 x 36 for spheres (Carman 1937)
 JAMMED_COVERAGE = 0.82  # projected-area fraction at which random discs jam (wall layer of a multilayer)
@@ -53,29 +56,92 @@ def grain_stats(distribution) -> tuple[float, float, float]:
     return float(np.mean(np.pi * d**2 / 4.0)), float(np.mean(np.pi * d**3 / 6.0)), float(np.sum(d**3) / np.sum(d**2))
 
 
+@dataclass(eq=False)
 class State:
-    """Arrays over the measurement points that the mechanisms' fast hooks read and change."""
+    """What the mechanisms' fast hooks may read and change: arrays over the measurement points (SI).
 
-    def __init__(self, **kw: Any) -> None:
-        self.__dict__.update(kw)
+    The model fills the fields in its order of steps and calls the hooks in between (docs/fast_model.md):
+    ``fast_material`` sees the inputs (it may change the materials, ``n_wall``, ``extra_aperture``, ...);
+    ``fast_load`` sees ``force`` as well and may set ``crushed`` (iterated to a fixed point); ``fast_embedment``
+    sees ``embedment`` and ``flattening`` and may increase ``embedment``; ``fast_pore`` sees ``porosity`` and
+    may change ``porosity``, ``sauter`` and ``k_factor``. A field that is ``None`` has not been computed yet.
+    A value that a hook changes must keep its shape (an array over the points, or a scalar where the field
+    allows it). A hook may add attributes of its own for a later hook of the same mechanism.
+    """
 
-
-@dataclass
-class Prediction:
-    pressure: np.ndarray  # Pa
-    time: np.ndarray  # s at pressure
-    width: np.ndarray  # m, face to face
-    initial_width: float  # m
-    embedment: np.ndarray  # m, rock indentation per face
-    conductivity: np.ndarray  # m^3 (k w)
-    permeability: np.ndarray  # m^2
-    porosity: np.ndarray
+    case: Any
+    """The case being predicted (:class:`proppant_wf.case.Case`); read only."""
+    p: np.ndarray
+    """Closure pressure at each point, Pa; read only."""
+    time: np.ndarray
+    """Time at each point's pressure, s (creep); read only."""
+    proppant: str
+    """The proppant's type name (``case.proppant.name``: a material of ``case/materials.py``)."""
+    radius: float
+    """Radius of the load-bearing grains, m: half the Sauter diameter of the size distribution."""
+    sauter: float | np.ndarray
+    """Sauter diameter, m: the flow diameter of Kozeny–Carman; fines and crushing fragments lower it
+    (``fast_pore``; it then becomes an array over the points)."""
+    rock_E: np.ndarray
+    """The rock's Young's modulus at each point, Pa (softening lowers it in ``fast_material``)."""
+    rock_nu: float
+    """The rock's Poisson ratio."""
+    grain_E: float
+    """The grains' Young's modulus, Pa."""
+    grain_nu: float
+    """The grains' Poisson ratio."""
+    friction_angle: float
+    """The rock's friction angle (degrees, as in the case; plasticity's hardness)."""
+    n_wall: np.ndarray
+    """Grains per face area that carry the load on a face, 1/m^2 (roughness lowers it)."""
+    extra_aperture: np.ndarray
+    """Aperture added to the pack's own width, m (roughness: the faces' asperities hold them apart)."""
     crushed: np.ndarray
-    plate_compression: np.ndarray  # m, both plates
+    """Fraction of the load-bearing grains crushed (``fast_load``; they drop out of the load)."""
+    fines: np.ndarray
+    """Volume fraction of the solid turned into fines (``fast_pore``)."""
+    k_factor: np.ndarray
+    """Factor on the Kozeny–Carman permeability (1 unless a ``fast_pore`` hook changes it)."""
+    force: np.ndarray | None = None
+    """Mean load on a grain-face contact, N (before ``fast_load``; a multilayer's is that of a column's foot)."""
+    poly_width: np.ndarray | None = None
+    """Aperture of a polydisperse monolayer, m (only there: the grains taller than it carry the load)."""
+    embedment: np.ndarray | None = None
+    """Indentation of the rock per face, m: the rock's share of the Hertz approach when ``fast_embedment``
+    sees it, which may change it (creep and plasticity increase it); then limited to 0.95 grain radii."""
+    flattening: np.ndarray | None = None
+    """The grain's own Hertz deformation at each face, m (the grain's share of the approach)."""
+    porosity: np.ndarray | None = None
+    """Porosity of the pack between the faces (before ``fast_pore``, which may change it)."""
 
-    @property
-    def embedment_ratio(self) -> np.ndarray:
-        return 2.0 * self.embedment / self.initial_width
+
+@dataclass(frozen=True)
+class PackGeometry:
+    """Steps 1-2: the grains on a face and how they carry the load (monolayer, polydisperse monolayer or columns)."""
+
+    disc: float  # m^2, mean projected area of a grain
+    volume: float  # m^3, mean grain volume
+    sauter: float  # m, Sauter diameter d_s
+    layers: float
+    n_a: float  # grains per face area, 1/m^2
+    n_wall: float  # grains per face area sharing the load when crushing is judged, 1/m^2
+    initial_width: float  # m
+    columns: dict[str, Any] | None  # a multilayer's load-bearing columns (:func:`_columns`)
+    mono: np.ndarray | None  # a polydisperse monolayer's grain diameters (m), else None
+
+
+@dataclass(frozen=True)
+class ContactModuli:
+    """The Hertz moduli of a grain on the rock at each point: the compliances ``(1 - nu^2)/E`` and ``E*``."""
+
+    rock_c: np.ndarray
+    grain_c: float
+    e_star: np.ndarray
+
+    @classmethod
+    def of(cls, s: State) -> ContactModuli:
+        return cls(hertz.compliance(s.rock_E, s.rock_nu), hertz.compliance(s.grain_E, s.grain_nu),
+                   hertz.effective_modulus(s.rock_E, s.rock_nu, s.grain_E, s.grain_nu))
 
 
 def _layers(case, disc: float, volume: float) -> tuple[float, float]:
@@ -115,7 +181,7 @@ def _monolayer_closure(d: np.ndarray, n_a: float, p: np.ndarray,
 
     def stress(w: np.ndarray) -> np.ndarray:
         gap = np.clip(d[None, :] - w[:, None], 0.0, None) / 2.0
-        force = 4.0 / 3.0 * e_star[:, None] * np.sqrt(d[None, :] / 2.0) * gap**1.5
+        force = hertz.hertz_force(gap, d[None, :] / 2.0, e_star[:, None])
         return n_a * force.mean(axis=1)
 
     for _ in range(40):  # 2^-40 of the size range
@@ -148,8 +214,8 @@ def _columns(case, layers: float, n_a: float, volume: float, ds: float) -> dict[
     chain = 2.0 if direct else layers  # grains in series in a column
     # Hertz approach coefficients (9 / (16 R))^(1/3) of one wall contact (R = d_s/2) and of the chain's
     # grain-grain contacts (R_eff = d_s/4); the approach is coefficient * E*^(-2/3) * F^(2/3)
-    a_wall = (9.0 / (16.0 * ds / 2.0)) ** (1.0 / 3.0)
-    a_pair = (chain - 1.0) * (9.0 / (16.0 * ds / 4.0)) ** (1.0 / 3.0)
+    a_wall = hertz.approach_coefficient(ds / 2.0)
+    a_pair = (chain - 1.0) * hertz.approach_coefficient(ds / 4.0)
     return {"w0": slab if direct else n_a * volume / (1.0 - JAMMED_POROSITY), "direct": direct, "n_w": n_w,
             "growth": 2.0 * math.pi * ds * n_w**2, "a_wall": a_wall, "a_pair": a_pair}
 
@@ -162,7 +228,7 @@ def _column_closure(columns: dict[str, Any], p: np.ndarray, e_star: np.ndarray, 
     Seated on its tallest column (GW): p = n_c'(u) int_0^u F(u - g) dg = 2/5 growth a^(-3/2) u^(5/2);
     jammed: p = n_w F(u). ``share``: the fraction of the columns left (roughness, crushing).
     """
-    e_pp = grain_E / (2.0 * (1.0 - grain_nu**2))
+    e_pp = hertz.pair_modulus(grain_E, grain_nu)
     a = 2.0 * columns["a_wall"] * e_star ** (-2.0 / 3.0) + columns["a_pair"] * e_pp ** (-2.0 / 3.0)
     if columns["direct"]:
         growth = columns["growth"] * share
@@ -185,9 +251,31 @@ def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict
     """
     p = np.asarray(case.closure_pressures if pressures is None else pressures, dtype=float)
     t = np.zeros_like(p) if time_h is None else np.asarray(time_h, dtype=float) * 3600.0 * np.ones_like(p)
-    mechs = mech_mod.resolve(case) if mechanisms is None else mechanisms
-    conditions = conditions or {}
+    active = _with_conditions(mech_mod.resolve(case) if mechanisms is None else mechanisms, conditions or {})
     scales = scales or {}
+
+    pack = pack_geometry(case)
+    s = initial_state(case, p, t, pack, scales)
+    for m, params in active:
+        m.fast_material(s, params)
+    wall_factor = s.n_wall / pack.n_wall  # mechanisms (roughness) change the share of grains on a face
+    moduli = ContactModuli.of(s)
+    contact_loads(s, pack, active, moduli.e_star)
+    closure = hertz_indentation(s, pack, active, moduli, wall_factor)
+    width = fracture_width(s, pack, closure)
+    pore_space(s, pack, width, closure, active)
+    phi = s.porosity
+    k = kozeny_carman(s, width, scales.get("conductivity_scale", 1.0))
+    plate = 2.0 * p * case.plates.thickness / s.rock_E
+    w0 = pack.initial_width
+    embedment = np.asarray(s.embedment)
+    return Prediction(fidelity="fast", pressure=p, time=t, width=width, initial_width=float(w0),
+                      conductivity=k * width, permeability=k, porosity=phi, embedment=embedment,
+                      embedment_depth=2.0 * embedment, crushed=np.asarray(s.crushed), plate_compression=plate)
+
+
+def _with_conditions(mechs, conditions: dict[str, float]) -> list[tuple[Any, dict[str, float]]]:
+    """The mechanisms with their parameters, the experiment's conditions filled into condition parameters."""
     active = []
     for m, params in mechs:
         params = dict(params)
@@ -195,7 +283,11 @@ def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict
             if prm.condition and prm.name in conditions:
                 params[prm.name] = conditions[prm.name]
         active.append((m, params))
+    return active
 
+
+def pack_geometry(case) -> PackGeometry:
+    """Steps 1-2: grains per face area, the Sauter diameter, the wall contacts and the initial width."""
     disc, volume, ds = grain_stats(case.size_distribution)
     layers, n_a = _layers(case, disc, volume)
     c = case.concentration.coverage
@@ -211,19 +303,24 @@ def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict
     mono = _monolayer_diameters(case, n_a) if layers <= 1.0 else None
     if mono is not None:
         w0 = float(mono.max())  # the tallest grain meets the top face first
-    s = State(case=case, p=p, time=t, proppant=case.proppant.name, radius=ds / 2.0, sauter=ds,
-              rock_E=np.full_like(p, case.rock.youngs_modulus * scales.get("rock_modulus_scale", 1.0)),
-              rock_nu=case.rock.poisson_ratio, grain_E=case.proppant.youngs_modulus,
-              grain_nu=case.proppant.poisson_ratio, friction_angle=case.rock.friction_angle,
-              n_wall=np.full_like(p, n_wall), extra_aperture=np.zeros_like(p), crushed=np.zeros_like(p),
-              fines=np.zeros_like(p), k_factor=np.ones_like(p))
-    for m, params in active:
-        m.fast_material(s, params)
-    wall_factor = s.n_wall / n_wall  # mechanisms (roughness) change the share of grains on a face
-    rock_c = (1.0 - s.rock_nu**2) / s.rock_E
-    grain_c = (1.0 - s.grain_nu**2) / s.grain_E
-    e_star = 1.0 / (rock_c + grain_c)
+    return PackGeometry(disc, volume, ds, layers, n_a, n_wall, w0, columns, mono)
 
+
+def initial_state(case, p: np.ndarray, t: np.ndarray, pack: PackGeometry, scales: dict[str, float]) -> State:
+    """The state the ``fast_material`` hooks see."""
+    ds = pack.sauter
+    return State(case=case, p=p, time=t, proppant=case.proppant.name, radius=ds / 2.0, sauter=ds,
+                 rock_E=np.full_like(p, case.rock.youngs_modulus * scales.get("rock_modulus_scale", 1.0)),
+                 rock_nu=case.rock.poisson_ratio, grain_E=case.proppant.youngs_modulus,
+                 grain_nu=case.proppant.poisson_ratio, friction_angle=case.rock.friction_angle,
+                 n_wall=np.full_like(p, pack.n_wall), extra_aperture=np.zeros_like(p), crushed=np.zeros_like(p),
+                 fines=np.zeros_like(p), k_factor=np.ones_like(p))
+
+
+def contact_loads(s: State, pack: PackGeometry, active, e_star: np.ndarray) -> None:
+    """Step 3: the mean load per wall contact ``s.force``, self-consistent with crushing (``fast_load``); a
+    polydisperse monolayer's aperture ``s.poly_width``."""
+    p = s.p
     loaders = [(m, prm) for m, prm in active if type(m).fast_load is not mech_mod.Mechanism.fast_load]
     for _ in range(LOAD_ITERATIONS if loaders else 1):
         # crushing is judged on the mean grain load (all grains on the face sharing it) - a simplification
@@ -235,61 +332,87 @@ def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict
         if loaders:
             s.crushed = 0.5 * (previous + s.crushed)  # damped: the crushed fraction feeds back on the load
     s.force = p / (s.n_wall * (1.0 - s.crushed))
-    if mono is not None:
+    if pack.mono is not None:
         # polydisperse monolayer: only the grains taller than the aperture carry the closure stress;
         # crushed grains drop out and the aperture closes until enough others carry it
-        s.poly_width, _, _ = _monolayer_closure(mono, n_a * (1.0 - s.crushed), p, e_star)
+        s.poly_width, _, _ = _monolayer_closure(pack.mono, pack.n_a * (1.0 - s.crushed), p, e_star)
 
-    # Hertz: sphere on half-space
-    if columns is not None:
+
+@dataclass(frozen=True)
+class Closure:
+    """Step 4's result besides the state: a multilayer's closure ``u`` and loaded columns per area (None for a
+    monolayer), and the elastic embedment before the ``fast_embedment`` hooks."""
+
+    u: np.ndarray | None
+    loaded: np.ndarray | None
+    elastic: np.ndarray
+
+
+def hertz_indentation(s: State, pack: PackGeometry, active, moduli: ContactModuli, wall_factor: np.ndarray
+                      ) -> Closure:
+    """Step 4: the Hertz approach of the wall contacts, split into the rock's embedment and the grain's
+    flattening; then the ``fast_embedment`` hooks."""
+    p, e_star = s.p, moduli.e_star
+    u = loaded = None
+    if pack.columns is not None:
         # multilayer: the closure u of the columns (Hertz wall, grain-grain and wall contacts in series);
         # fewer grains on a face (wall_factor, both faces) or crushed grains leave fewer columns
         share = wall_factor**2 * (1.0 - s.crushed)
-        u, loaded = _column_closure(columns, p, e_star, s.grain_E, s.grain_nu, share)
+        u, loaded = _column_closure(pack.columns, p, e_star, s.grain_E, s.grain_nu, share)
         s.force = p / loaded  # mean load on a wall contact (the foot of a column)
-        approach = columns["a_wall"] * e_star ** (-2.0 / 3.0) * s.force ** (2.0 / 3.0)
-    elif mono is None:
-        approach = (9.0 * s.force**2 / (16.0 * e_star**2 * s.radius)) ** (1.0 / 3.0)
+        approach = pack.columns["a_wall"] * e_star ** (-2.0 / 3.0) * s.force ** (2.0 / 3.0)
+    elif pack.mono is None:
+        approach = hertz.hertz_approach(s.force, s.radius, e_star)  # sphere on a half-space
     else:
         # each carrying grain is squeezed by d_i - w; fewer grains on a face (wall_factor) load each more
-        approach = 0.5 * (w0 - s.poly_width) * wall_factor ** (-2.0 / 3.0)
-    s.embedment = approach * rock_c * e_star
-    s.flattening = approach * grain_c * e_star
+        approach = 0.5 * (pack.initial_width - s.poly_width) * wall_factor ** (-2.0 / 3.0)
+    s.embedment = approach * moduli.rock_c * e_star
+    s.flattening = approach * moduli.grain_c * e_star
     elastic = np.minimum(s.embedment, 0.95 * s.radius)
     for m, params in active:
         m.fast_embedment(s, params)
     s.embedment = np.minimum(s.embedment, 0.95 * s.radius)
+    return Closure(u, loaded, elastic)
 
-    if columns is not None:
+
+def fracture_width(s: State, pack: PackGeometry, closure: Closure) -> np.ndarray:
+    """Step 5: the aperture, face to face (at least 5 % of d_s)."""
+    w0 = pack.initial_width
+    if pack.columns is not None:
         # the mechanisms' extra indentation (creep, plasticity) sinks every column further into both faces
-        width = w0 + s.extra_aperture - u - 2.0 * (s.embedment - elastic)
-        n_caps = loaded
+        width = w0 + s.extra_aperture - closure.u - 2.0 * (s.embedment - closure.elastic)
     else:
         width = w0 + s.extra_aperture - 2.0 * (s.embedment + s.flattening)
-        n_caps = s.n_wall
-    width = np.maximum(width, 0.05 * ds)
+    return np.maximum(width, 0.05 * pack.sauter)
 
-    r, e = s.radius, s.embedment
+
+def pore_space(s: State, pack: PackGeometry, width: np.ndarray, closure: Closure, active) -> None:
+    """Step 6a: the porosity ``s.porosity`` of the solid left between the faces (the grains less their embedded
+    caps); then the ``fast_pore`` hooks."""
+    r, e, w0, mono = s.radius, s.embedment, pack.initial_width, pack.mono
     if mono is not None:
         # each loaded grain sinks by its own share of d_i - w: sum its two embedded caps
         share = e / np.maximum(0.5 * (w0 - s.poly_width), 1e-30)
         e_i = np.minimum(np.clip(mono[None, :] - s.poly_width[:, None], 0.0, None) / 2.0 * share[:, None],
                          0.95 * mono[None, :] / 2.0)
-        caps = 2.0 * n_a * np.mean(np.pi * e_i**2 * (1.5 * mono[None, :] - e_i) / 3.0, axis=1)
+        caps = 2.0 * pack.n_a * np.mean(np.pi * e_i**2 * (1.5 * mono[None, :] - e_i) / 3.0, axis=1)
     else:
+        n_caps = closure.loaded if pack.columns is not None else s.n_wall
         caps = 2.0 * n_caps * np.pi * e**2 * (3.0 * r - e) / 3.0
-    solid = n_a * volume - caps
+    solid = pack.n_a * pack.volume - caps
     s.porosity = np.clip(1.0 - solid / width, 0.05, 0.95)
     for m, params in active:
         m.fast_pore(s, params)
+
+
+def kozeny_carman(s: State, width: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """Step 6b: the permeability (m^2) of the pore space between the faces.
+
+    Kozeny with the hydraulic radius of the pore space between the faces: pore volume over wetted area, the
+    grains' (specific surface 6/d_s) and both faces' - far from the faces this is Carman's
+    d^2 phi^3 / (180 (1 - phi)^2); a thin pack also feels the faces (an empty slit tends to w^2/15).
+    """
     phi = s.porosity
-    # Kozeny with the hydraulic radius of the pore space between the faces: pore volume over wetted area,
-    # the grains' (specific surface 6/d_s) and both faces' - far from the faces this is Carman's
-    # d^2 phi^3 / (180 (1 - phi)^2); a thin pack also feels the faces (an empty slit tends to w^2/15)
     wetted = 6.0 * (1.0 - phi) * width / s.sauter + 2.0
     hydraulic_radius = phi * width / wetted
-    k = scales.get("conductivity_scale", 1.0) * s.k_factor * phi * hydraulic_radius**2 / (KOZENY_CARMAN / 36.0)
-    plate = 2.0 * p * case.plates.thickness / s.rock_E
-    return Prediction(pressure=p, time=t, width=width, initial_width=float(w0), embedment=np.asarray(s.embedment),
-                      conductivity=k * width, permeability=k, porosity=phi, crushed=np.asarray(s.crushed),
-                      plate_compression=plate)
+    return scale * s.k_factor * phi * hydraulic_radius**2 / (KOZENY_CARMAN / 36.0)

@@ -5,19 +5,27 @@ multilayer pack, then the results."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from proppant_wf.case import Case, materials
+from proppant_wf import mechanisms as mech_mod
+from proppant_wf import results
+from proppant_wf.case import Case, CaseError, materials
 from proppant_wf.case.units import format_quantity
-from proppant_wf.chain import coupling, dem
+from proppant_wf.chain import coupling, dem, grains
 from proppant_wf.chain import pack as packing
 from proppant_wf.chain.flow import stage as permeability
-from proppant_wf.workflow.workspace import StageRecord, Workspace, atomic_save_npz
+from proppant_wf.mechanisms import hooks
+from proppant_wf.workflow.record import RunResult
+from proppant_wf.workflow.workspace import StageRecord, Workspace, atomic_save_npz, atomic_write_text, data_hash
+
+MECHANISMS_OUTPUT = "mechanisms.json"  # what the run applied through the chain hooks and what it left out
 
 
 class Progress:
@@ -47,31 +55,28 @@ class Progress:
         return f"{time.perf_counter() - self.started:6.1f}s"
 
 
-@dataclass
-class RunResult:
-    """The records of a finished run, in pipeline order."""
-
-    case: Case
-    workspace: Workspace
-    pack: StageRecord
-    seating: StageRecord
-    steps: list[StageRecord]
-    reference: list[StageRecord] = field(default_factory=list)  # seating + steps between rigid plates, or []
-    flow: list[StageRecord] = field(default_factory=list)  # one permeability stage per closure pressure, or []
-
-    @property
-    def coupled(self) -> bool:
-        return self.case.coupling.enabled
-
-
-def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.Pack | None = None) -> RunResult:
+def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.Pack | None = None,
+        stage_store: Path | None = None, *, fast_only_mechanisms: str = "refuse",
+        mechanisms: list[tuple[mech_mod.Mechanism, dict[str, float]]] | None = None,
+        case_hooks_applied: bool = False) -> RunResult:
     """Run the case in the run directory ``out`` (reusing every stage already done there).
 
     ``pack`` replaces the case's own packing (e.g. a regular array for a verification); it is part of the
-    pack stage's inputs, so a different pack gets different stages.
+    pack stage's inputs, so a different pack gets different stages. ``stage_store`` is a stage store shared
+    with other runs (a sweep's ``<sweep>/stages``; default: ``out/stages``), see workflow/workspace.py.
+
+    The case's mechanisms act through their chain hooks (mechanisms/hooks.py); one the chain does not
+    represent refuses the case before anything runs (CaseError), unless ``fast_only_mechanisms="ignore"``,
+    which runs without it and records it in ``mechanisms.json``. ``mechanisms`` replaces the case's own
+    ``[(mechanism, params_SI), ...]`` (the evidence loop's fitted models); with ``case_hooks_applied`` their
+    case and material hooks are already in ``case`` (evidence/full.py builds the chain's case itself).
     """
+    plan = mech_mod.chain_plan(case, fast_only_mechanisms, mechanisms)
+    if not case_hooks_applied:
+        case = plan.apply_to_case(case)
+    faces = plate_faces(case, plan)
     progress = progress or Progress()
-    ws = Workspace(out)
+    ws = Workspace(out, store=stage_store)
 
     progress.start("pack")
     given = None if pack is None else {"centers": pack.centers, "radii": pack.radii, "top": pack.top}
@@ -89,15 +94,16 @@ def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.P
     pressures = [("seating", case.dem.seating_pressure)] + [
         (f"p{i + 1}", p) for i, p in enumerate(case.closure_pressures)
     ]
-    records = _closure_steps(ws, case, pack, pack_record, pressures, progress, case.coupling.enabled, "")
+    chain = ChainSteps(ws, pack_record, progress, plan, faces)
+    records = _closure_steps(chain, case, pack, pressures, case.coupling.enabled, "")
     reference: list[StageRecord] = []
     if needs_rigid_reference(case, pack):
         steel = dataclasses.replace(case, rock=materials.ROCKS["steel"])
-        reference = _closure_steps(ws, steel, pack, pack_record, pressures, progress, False, "reference-")
+        reference = _closure_steps(chain, steel, pack, pressures, False, "reference-")
 
-    flow_records = _flow_steps(ws, case, records[1:], progress)
+    flow_records = _flow_steps(chain, case, records[1:])
+    atomic_write_text(ws.root / MECHANISMS_OUTPUT, json.dumps(plan.record(), indent=1) + "\n")
     result = RunResult(case, ws, pack_record, records[0], records[1:], reference, flow_records)
-    from proppant_wf import results
 
     progress.start("results")
     results.write(result)
@@ -118,53 +124,128 @@ def is_monolayer(pack: packing.Pack) -> bool:
     return bool(np.allclose(pack.centers[:, 2], pack.radii, rtol=0.0, atol=1e-12))
 
 
-def _closure_steps(ws: Workspace, case: Case, pack: packing.Pack, pack_record: StageRecord,
-                   pressures: list[tuple[str, float]], progress: Progress, coupled: bool,
-                   prefix: str) -> list[StageRecord]:
-    """One stage per closure pressure, each starting from the state of the one before."""
-    dem_inputs = {k: case.section(k) for k in ("proppant", "rock", "plates", "dem")}
+@dataclass(frozen=True)
+class ChainSteps:
+    """What every step of one run shares: the stage store, the pack, progress, the mechanisms' plan and the
+    plate faces they made (None: flat)."""
+
+    ws: Workspace
+    pack_record: StageRecord
+    progress: Progress
+    plan: mech_mod.ChainPlan
+    faces: hooks.PlateFaces | None
+
+
+def plate_faces(case: Case, plan: mech_mod.ChainPlan) -> hooks.PlateFaces | None:
+    """The contact faces the mechanisms' ``plate_faces`` hooks make on the DEM plate grid (None: flat)."""
+    acting = plan.at(hooks.PLATE_FACES)
+    if not acting:
+        return None
+    n = case.dem.plate_cells + 1
+    x, y = np.linspace(0.0, case.plates.length_x, n), np.linspace(0.0, case.plates.length_y, n)
+    faces = hooks.PlateFaces(x, y, np.zeros((n, n)), np.zeros((n, n)))
+    for mech, params in acting:
+        faces = mech.plate_faces(faces, params)
+        for name in ("bottom", "top"):
+            shape = np.shape(getattr(faces, name))
+            if shape != (n, n) or not np.all(np.isfinite(getattr(faces, name))):
+                raise CaseError(f"mechanisms.{mech.name}: plate_faces returned a {name} face of shape {shape}; "
+                                f"the DEM plate grid is {n} x {n} finite heights (dem.plate_cells + 1)")
+    return faces
+
+
+def _dem_key(chain: ChainSteps) -> dict[str, Any]:
+    """What the mechanisms add to every DEM step's key: the plate faces they made. (Grain edits join the key
+    of the step they act on; both are the hooks' effect itself, so a mechanism that changes nothing, or
+    changes only later steps, reruns nothing before them. Without DEM hooks the keys stay as they were.)"""
+    key: dict[str, Any] = {}
+    if chain.faces is not None:
+        key["plate_faces"] = data_hash({"bottom": chain.faces.bottom, "top": chain.faces.top})
+    return key
+
+
+def _closure_steps(chain: ChainSteps, case: Case, pack: packing.Pack, pressures: list[tuple[str, float]],
+                   coupled: bool, prefix: str) -> list[StageRecord]:
+    """One stage per closure pressure, each starting from the state of the one before; the mechanisms'
+    ``between_increments`` hooks act between them."""
+    ws, progress = chain.ws, chain.progress
+    dem_inputs = {k: case.section(k) for k in ("proppant", "rock", "plates", "dem")} | _dem_key(chain)
     inner = coupling.inner_workspace(ws) if coupled else None
+    stl_faces = None if chain.faces is None else (chain.faces.bottom.T, chain.faces.top.T)
     records: list[StageRecord] = []
     previous: StageRecord | None = None
+    edits: grains.GrainEdits | None = None
     for index, (tag, pressure) in enumerate(pressures):
         label = f"{prefix.replace('-', ' ')}dem {index}/{len(pressures) - 1} " \
                 f"{format_quantity(pressure, 'MPa', 'pressure')} ({format_quantity(pressure, 'psi', 'pressure')})"
         progress.start(label)
-        upstream = previous or pack_record
+        upstream = previous or chain.pack_record
+        step_key: dict[str, Any] = {"closure_pressure": pressure, "step": index}
+        text = None
+        if edits is not None:
+            step_key["grain_edits"] = edits.key()
+            text = grains.edits_deck(edits, case.proppant.density * case.dem.density_scale)
         if coupled:
             assert inner is not None
             record = ws.stage(
                 f"{prefix}dem-{tag}",
-                inputs=dem_inputs | coupling.hashed_inputs(case) | {"closure_pressure": pressure, "step": index},
+                inputs=dem_inputs | coupling.hashed_inputs(case) | step_key,
                 upstream=[upstream],
-                run=lambda d, p=pressure, t=tag, prev=previous, up=upstream: coupling.pressure_stage(
-                    d, inner, case, pack, t, p, prev, up, log=progress.note),
+                run=lambda d, p=pressure, t=tag, prev=previous, up=upstream, pk=pack, e=text: coupling.pressure_stage(
+                    d, inner, case, pk, t, p, prev, up, log=progress.note, edits=e),
                 outputs=list(coupling.OUTPUTS),
             )
         else:
             prev_dir = previous.directory if previous else None
             record = ws.stage(
                 f"{prefix}dem-{tag}",
-                inputs=dem_inputs | {"closure_pressure": pressure, "step": index},
+                inputs=dem_inputs | step_key,
                 upstream=[upstream],
-                run=lambda d, p=pressure, t=tag, prev=prev_dir: dem.run_step(d, case, pack, p, t, prev),
+                run=lambda d, p=pressure, t=tag, prev=prev_dir, pk=pack, e=text: dem.run_step(
+                    d, case, pk, p, t, prev, edits=e, faces=stl_faces),
                 outputs=list(dem.OUTPUTS),
             )
         progress.done(label, record, _detail(record, coupled))
         records.append(record)
         previous = record
+        pack, edits = _between_increments(chain, case, pack, record)
     return records
 
 
-def _flow_steps(ws: Workspace, case: Case, steps: list[StageRecord], progress: Progress) -> list[StageRecord]:
+def _between_increments(chain: ChainSteps, case: Case, pack: packing.Pack, record: StageRecord
+                        ) -> tuple[packing.Pack, grains.GrainEdits | None]:
+    """The mechanisms' ``between_increments`` hooks on the grain set of a finished step: the pack the next
+    step starts from and the edits it applies (None: no change)."""
+    acting = chain.plan.at(hooks.BETWEEN_INCREMENTS)
+    if not acting:
+        return pack, None
+    before = grains.grain_set(record.path("dem.npz"), case)
+    after = before
+    for mech, params in acting:
+        after = mech.between_increments(after, params)
+    try:
+        edits = grains.grain_edits(before, after)
+    except ValueError as exc:
+        raise CaseError(f"mechanisms.{acting[-1][0].name}: {exc}") from None
+    if edits is not None:
+        chain.progress.note(f"grain edits for the next step: {len(edits.created)} created, {len(edits.changed)} "
+                            f"changed, {len(edits.deleted)} deleted")
+    return (pack if edits is None else grains.edited_pack(pack, after)), edits
+
+
+def _flow_steps(chain: ChainSteps, case: Case, steps: list[StageRecord]) -> list[StageRecord]:
     """The permeability of each compressed pack between its deformed faces (warm-started from the pressure
-    before)."""
+    before); the mechanisms' ``pore_space`` and ``permeability`` hooks act inside each stage."""
+    ws, progress = chain.ws, chain.progress
     flow = permeability.controls(case)
     if not flow.enabled:
         return []
     # the thread count does not change k: it is not part of the stage's identity
     inputs = {"flow": dataclasses.asdict(flow) | {"threads": None}, "plates": case.section("plates"),
               "faces": "deformed" if case.coupling.enabled else "flat"}
+    if acting := chain.plan.acting_on(hooks.FLOW_HOOKS):
+        inputs["mechanisms"] = acting
+    hooked = permeability.FlowHooks(chain.plan.at(hooks.PORE_SPACE), chain.plan.at(hooks.PERMEABILITY), chain.faces)
     upstream_kernel: list[StageRecord] = []
     kernel_npz: Path | None = None
     if case.coupling.enabled:
@@ -180,7 +261,7 @@ def _flow_steps(ws: Workspace, case: Case, steps: list[StageRecord], progress: P
         record = ws.stage(
             f"flow-{tag}", inputs=inputs, upstream=[step, *upstream_kernel],
             run=lambda d, st=step, prev=previous, f=faces: permeability.run_flow(d, case, st.path("dem.npz"), f,
-                                                                                 prev),
+                                                                                 prev, hooked),
             outputs=[permeability.OUTPUT, "mask.npy"],
         )
         info = record.info

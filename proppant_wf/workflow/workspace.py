@@ -6,16 +6,26 @@ hashes of the stages it reads from): ``stages/<name>-<hash>/``. A stage is done 
 inputs therefore finds every stage done and recomputes nothing; a killed run resumes at the first stage
 not done; a changed input gets a new directory and never overwrites what was computed before.
 A stage that fails keeps its directory and logs and gets no ``done.json``.
+
+The stage folders live in a *store*: by default the run's own ``stages/``; several runs (the points of a
+sweep) may share one, e.g. ``<sweep>/stages/``. A run then keeps a relative symlink
+``<run>/stages/<name>-<hash>`` to each stage it used, so its folder reads as before. A stage is computed
+under an exclusive ``flock`` on ``.<name>-<hash>.lock`` next to its folder: a second process asking for
+the same stage waits and then finds it done; the kernel drops the lock when its holder dies (kill -9
+included), and the waiter then redoes the partial attempt.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import os
 import shutil
 import time
-from collections.abc import Callable, Iterable
+import uuid
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,7 +65,8 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def atomic_save_npz(path: Path, **arrays: Any) -> None:
-    """``numpy.savez`` through a temporary file."""
+    """``numpy.savez`` through a temporary file (the one .npz writer of the package; the rock subprocess uses it
+    too, so this module needs only the standard library and numpy)."""
     _atomic_npz(Path(path), np.savez, arrays)
 
 
@@ -65,7 +76,10 @@ def atomic_save_npz_compressed(path: Path, **arrays: Any) -> None:
 
 
 def _atomic_npz(path: Path, save: Any, arrays: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    """Write under a unique temporary name next to ``path`` (safe for threads of one process too), then rename
+    it into place (atomic on POSIX); the folder is created if missing."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp.npz")
     try:
         save(tmp, **arrays)
         os.replace(tmp, path)
@@ -90,12 +104,25 @@ class StageRecord:
 
 
 class Workspace:
-    """A run directory: ``stages/`` with one folder per stage, results at the top level."""
+    """A run directory: ``stages/`` with one folder (or link into a shared store) per stage, results at the
+    top level.
 
-    def __init__(self, root: Path) -> None:
+    ``store`` is where the stage folders live; ``None`` (the default) or the run's own ``stages/`` keeps
+    them in the run directory, as a single ``pwf run`` always has.
+    """
+
+    def __init__(self, root: Path, store: Path | None = None) -> None:
         self.root = Path(root)
         self.stages = self.root / "stages"
         self.stages.mkdir(parents=True, exist_ok=True)
+        self.store = self.stages if store is None else Path(store)
+        self.store.mkdir(parents=True, exist_ok=True)
+        self.shared = self.store.resolve() != self.stages.resolve()
+
+    def nested_store(self, name: str) -> Path | None:
+        """The store for a workspace nested in this run at ``<root>/<name>`` (e.g. the coupling's): its own
+        ``<root>/<name>/stages`` (None) for a run of its own, ``<store>/<name>`` with a shared store."""
+        return self.store / name if self.shared else None
 
     def stage(
         self,
@@ -109,27 +136,79 @@ class Workspace:
 
         ``run`` writes ``outputs`` (file names) into the directory and may return extra info (kept in
         ``done.json``). An exception leaves the directory (with the solver's logs) without ``done.json``.
+        The record's directory is the run's view of the stage (``<run>/stages/<name>-<hash>``); ``run``
+        gets the folder in the store.
         """
         upstream = list(upstream)
         key = data_hash({"name": name, "inputs": inputs,
                          "upstream": {u.name: u.outputs for u in upstream}})
-        directory = self.stages / f"{name}-{key[:12]}"
-        done = directory / "done.json"
-        if done.exists():
-            record = json.loads(done.read_text())
-            if all((directory / f).exists() and file_hash(directory / f) == h for f, h in record["outputs"].items()):
-                return StageRecord(name, directory, record["outputs"], record.get("info", {}), cached=True,
-                                   seconds=record.get("seconds", 0.0))
-        if directory.exists():
-            shutil.rmtree(directory)  # a partial attempt: killed or failed before it was done
-        directory.mkdir(parents=True)
-        atomic_write_text(directory / "inputs.json", json.dumps(inputs, indent=1, sort_keys=True,
-                                                                 default=_json_default))
-        start = time.perf_counter()
-        info = run(directory) or {}
-        seconds = time.perf_counter() - start
-        hashes = {f: file_hash(directory / f) for f in outputs}
-        atomic_write_text(done, json.dumps({"outputs": hashes, "info": info, "seconds": seconds,
-                                            "finished": time.strftime("%Y-%m-%dT%H:%M:%S")},
-                                           indent=1, default=_json_default))
-        return StageRecord(name, directory, hashes, info, cached=False, seconds=seconds)
+        folder = f"{name}-{key[:12]}"
+        directory = self.store / folder
+        with stage_lock(self.store / f".{folder}.lock"):
+            view = self._link(folder)
+            record = done_record(name, directory)
+            if record is not None:
+                record.directory = view
+                return record
+            if directory.exists():
+                shutil.rmtree(directory)  # a partial attempt: killed or failed before it was done
+            directory.mkdir(parents=True)
+            record = _compute(name, directory, inputs, run, outputs)
+        record.directory = view
+        return record
+
+    def _link(self, folder: str) -> Path:
+        """The run's path of a stage folder: the folder itself, or a relative symlink to it in a shared
+        store (a real folder of the same name, from a run made without the store, is left alone)."""
+        target = self.store / folder
+        view = self.stages / folder
+        if not self.shared:
+            return target
+        if view.exists() and not view.is_symlink():
+            return target
+        relative = os.path.relpath(target.resolve(), self.stages.resolve())
+        if not view.is_symlink() or os.readlink(view) != relative:
+            tmp = self.stages / f".{folder}.{os.getpid()}.link"
+            tmp.unlink(missing_ok=True)
+            tmp.symlink_to(relative, target_is_directory=True)
+            os.replace(tmp, view)
+        return view
+
+
+@contextlib.contextmanager
+def stage_lock(path: Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``path`` (created if missing, never removed): other processes
+    wait; the lock ends with the block or with the holder's death."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)  # not inherited by solver subprocesses
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing drops the lock
+
+
+def done_record(name: str, directory: Path) -> StageRecord | None:
+    """The record of a done stage folder (``done.json`` present, every output with its hash), else None."""
+    done = directory / "done.json"
+    if not done.exists():
+        return None
+    record = json.loads(done.read_text())
+    if not all((directory / f).exists() and file_hash(directory / f) == h for f, h in record["outputs"].items()):
+        return None
+    return StageRecord(name, directory, record["outputs"], record.get("info", {}), cached=True,
+                       seconds=record.get("seconds", 0.0))
+
+
+def _compute(name: str, directory: Path, inputs: dict[str, Any], run: Callable[[Path], dict[str, Any] | None],
+             outputs: Iterable[str]) -> StageRecord:
+    """Run a stage in its fresh folder and write ``done.json`` last."""
+    atomic_write_text(directory / "inputs.json", json.dumps(inputs, indent=1, sort_keys=True,
+                                                             default=_json_default))
+    start = time.perf_counter()
+    info = run(directory) or {}
+    seconds = time.perf_counter() - start
+    hashes = {f: file_hash(directory / f) for f in outputs}
+    atomic_write_text(directory / "done.json", json.dumps({"outputs": hashes, "info": info, "seconds": seconds,
+                                                           "finished": time.strftime("%Y-%m-%dT%H:%M:%S")},
+                                                          indent=1, default=_json_default))
+    return StageRecord(name, directory, hashes, info, cached=False, seconds=seconds)

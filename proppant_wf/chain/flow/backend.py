@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import subprocess
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -19,29 +18,18 @@ from typing import Any
 
 import numpy as np
 
+from proppant_wf.chain.solver_process import run_solver
+from proppant_wf.errors import FlowError, FlowInputError, FlowStageError  # the stage's errors (old names too)
 from proppant_wf.workflow.workspace import atomic_write_text
 
 __all__ = ["FlowInputError", "FlowStageError", "MASK_FILE", "INPUT_FILE", "OUTPUT_FILE", "DIRECTIONS",
            "DirectionResult", "PoreGeometry", "pore_geometry", "hydraulic_diameter", "read_input_json",
-           "parse_directions", "si_value", "load_mask", "write_json_atomic", "stage_main", "run_subprocess", "tail"]
+           "parse_directions", "si_value", "load_mask", "write_json_atomic", "stage_main", "run_subprocess"]
 
 MASK_FILE = "mask.npy"
 INPUT_FILE = "flow_input.json"
 OUTPUT_FILE = "flow_output.json"
 DIRECTIONS = {"x": 0, "y": 1, "z": 2}
-
-
-class FlowStageError(RuntimeError):
-    """The flow stage failed; the message names the log file to read."""
-
-
-class FlowInputError(ValueError):
-    """A stage input (``mask.npy``, ``flow_input.json``) is missing or wrong; the message names the key."""
-
-
-def tail(text: str, lines: int = 15) -> str:
-    """The last ``lines`` lines of ``text``."""
-    return "\n".join(text.strip().splitlines()[-lines:])
 
 
 def read_input_json(stage_dir: Path) -> tuple[dict[str, Any], Path]:
@@ -235,23 +223,11 @@ def run_subprocess(prog: str, stage_dir: str | Path, log_file: str, env: Mapping
                    python: str | None = None, timeout: float | None = None) -> dict[str, Any]:
     """Run ``python -m proppant_wf.chain.flow.<prog> STAGE_DIR`` and return its ``flow_output.json``.
 
-    Raises :class:`FlowStageError` naming the stage's log file (with its last lines) when the process fails,
-    times out or writes no output; the subprocess's stderr is appended to that log.
+    Raises :class:`FlowError` (``FlowStageError``) naming the stage's log file, with its last lines, when the
+    process fails, times out or writes no output; the subprocess's output is appended to that log.
     """
     stage_dir = Path(stage_dir).resolve()
-    log_path = stage_dir / log_file
-    cmd = [python or sys.executable, "-m", f"proppant_wf.chain.flow.{prog}", str(stage_dir)]
-    try:
-        proc = subprocess.run(cmd, env=dict(env), capture_output=True, text=True, timeout=timeout)
-    except subprocess.TimeoutExpired as exc:
-        raise FlowStageError(f"flow stage in {stage_dir} timed out after {timeout} s; see {log_path}") from exc
     out_path = stage_dir / OUTPUT_FILE
-    if proc.returncode != 0 or not out_path.exists():
-        if proc.stderr.strip():
-            with open(log_path, "a") as fh:
-                fh.write("--- stderr of the flow subprocess ---\n" + proc.stderr)
-        log_tail = tail(log_path.read_text(errors="replace"), 10) if log_path.exists() else ""
-        why = f"exit status {proc.returncode}" if proc.returncode else f"no {OUTPUT_FILE} written"
-        raise FlowStageError(f"flow stage failed in {stage_dir} ({why}); see {log_path}\n"
-                             f"{log_tail or tail(proc.stderr)}")
+    run_solver([python or sys.executable, "-m", f"proppant_wf.chain.flow.{prog}", str(stage_dir)], error=FlowError,
+               solver=f"{prog} flow backend", log=stage_dir / log_file, env=env, timeout=timeout, outputs=[out_path])
     return json.loads(out_path.read_text())

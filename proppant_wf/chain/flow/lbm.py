@@ -325,6 +325,18 @@ def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | N
 # --------------------------------------------------------------------------------------------- solver
 
 
+@dataclass(frozen=True)
+class _SteadyRun:
+    """How :meth:`LBMFlowSolver.run` reached steady state: steps in all (pinned ones included), the last mean
+    velocity and its relative change, whether it converged, and the wall time of the free run."""
+
+    steps: int
+    u_mean: float
+    relative_change: float
+    converged: bool
+    t_loop: float
+
+
 class LBMFlowSolver:
     """One geometry on one lattice; :meth:`run` computes the permeability along a direction.
 
@@ -650,6 +662,27 @@ class LBMFlowSolver:
             keep_velocity: attach the converged velocity (and density) fields to the result.
             initial_density: optional warm-start ``rho - 1`` ``(nx, ny, nz)`` under the same force.
         """
+        axis, force, fvec = self._body_force(direction)
+        s = self.settings
+        params = {"omega_e": s.omega_even, "omega_o": s.omega_odd,
+                  "F_x": fvec[0], "F_y": fvec[1], "F_z": fvec[2]}
+        self.set_equilibrium(initial_velocity, fvec, initial_density)
+        calls = self._build_calls(params)
+        pin_steps, t_pin = self._warm_start_pin(calls, initial_velocity, axis, force)
+        run = self._steady_state(calls, direction, axis, force, pin_steps, warm=initial_velocity is not None)
+        result = self._result(direction, force, fvec, run, t_pin, pin_steps, initial_velocity is not None,
+                              keep_velocity)
+        level = logging.INFO if run.converged else logging.WARNING
+        log.log(level, "%s: k = %.6e m^2 (%.6g voxel^2), porosity %.4f, Re %.2e, %d steps, converged %s, "
+                "%.1f s, %.1f MLUPS", direction, result.permeability_m2, result.permeability_voxel2, self.porosity,
+                result.reynolds, run.steps, run.converged, run.t_loop, result.mlups)
+        if result.reynolds > 0.1:
+            log.warning("pore Reynolds number %.3g is not << 1: lower the force", result.reynolds)
+        return result
+
+    def _body_force(self, direction: str) -> tuple[int, float, list[float]]:
+        """The flow axis, the body force (lattice units; ``settings.force`` or :meth:`auto_force`) and its
+        vector."""
         s = self.settings
         if direction not in DIRECTIONS:
             raise ValueError(f"direction must be one of x, y, z, got {direction!r}")
@@ -659,10 +692,13 @@ class LBMFlowSolver:
         force = float(s.force) if s.force is not None else self.auto_force()
         fvec = [0.0, 0.0, 0.0]
         fvec[axis] = force
-        params = {"omega_e": s.omega_even, "omega_o": s.omega_odd,
-                  "F_x": fvec[0], "F_y": fvec[1], "F_z": fvec[2]}
-        self.set_equilibrium(initial_velocity, fvec, initial_density)
-        calls = self._build_calls(params)
+        return axis, force, fvec
+
+    def _warm_start_pin(self, calls: list[tuple[str, Any, dict]], initial_velocity: np.ndarray | None, axis: int,
+                        force: float) -> tuple[int, float]:
+        """With a warm start, the pinned steps of :meth:`_pin_velocity` (``settings.pin_steps``); returns the
+        steps taken and their wall time."""
+        s = self.settings
         steps = 0
         t_pin = time.perf_counter()
         if initial_velocity is not None and s.pin_steps > 0:
@@ -674,15 +710,20 @@ class LBMFlowSolver:
             steps = 2 * pairs
             del target
         self._sync_device()
-        t_pin = time.perf_counter() - t_pin
-        pin_steps = steps
+        return steps, time.perf_counter() - t_pin
 
+    def _steady_state(self, calls: list[tuple[str, Any, dict]], direction: str, axis: int, force: float,
+                      steps: int, warm: bool) -> _SteadyRun:
+        """Step in blocks of ``check_interval`` until the mean velocity changes by less than ``tolerance``
+        (relative) over two blocks in a row, or ``max_steps``."""
+        s = self.settings
+        pin_steps = steps
         below, prev = 0, None
         rel = float("inf")
         converged = False
         u_mean = 0.0
         t_loop = 0.0
-        if initial_velocity is not None:
+        if warm:
             prev = self._mean_velocity(axis, force)
         while steps < s.max_steps:
             n = min(s.check_interval, s.max_steps - steps)
@@ -705,14 +746,20 @@ class LBMFlowSolver:
             if below >= 2:
                 converged = True
                 break
+        return _SteadyRun(steps, u_mean, rel, converged, t_loop)
 
+    def _result(self, direction: str, force: float, fvec: list[float], run: _SteadyRun, t_pin: float,
+                pin_steps: int, warm: bool, keep_velocity: bool) -> PermeabilityResult:
+        """Darcy's law on the converged mean velocity, with the run's diagnostics and (optionally) its fields."""
+        s = self.settings
+        u_mean, steps, t_loop = run.u_mean, run.steps, run.t_loop
         k_lu = s.nu * u_mean / force  # Darcy with rho = 1: mu = nu
         vel = self.velocity_field(fvec)
         umax = float(np.sqrt(np.einsum("...i,...i->...", vel, vel).max()))
         u_pore = u_mean / self.porosity
         d_h = self.d_h if math.isfinite(self.d_h) else float(min(self.shape))
         dt = s.nu * self.voxel**2 / (s.viscosity / s.density)  # lattice time step in s
-        result = PermeabilityResult(
+        return PermeabilityResult(
             direction=direction,
             permeability_m2=k_lu * self.voxel**2,
             permeability_voxel2=k_lu,
@@ -721,8 +768,8 @@ class LBMFlowSolver:
             reynolds_k=abs(u_mean) * math.sqrt(max(k_lu, 0.0)) / s.nu,
             mach=umax * math.sqrt(3.0),
             steps=steps,
-            converged=converged,
-            relative_change=rel,
+            converged=run.converged,
+            relative_change=run.relative_change,
             wall_s=t_loop + t_pin,
             setup_s=self.setup_s,
             mlups=self.n_cells * (steps - pin_steps) / max(t_loop, 1e-12) / 1e6,
@@ -737,19 +784,12 @@ class LBMFlowSolver:
             voxel_m=self.voxel,
             shape=self.shape,
             z_boundary=s.z_boundary,
-            warm_start=initial_velocity is not None,
+            warm_start=warm,
             pressure_gradient_pa_per_m=force * s.density * self.voxel / dt**2,
             mean_velocity_m_per_s=u_mean * self.voxel / dt,
             velocity=vel if keep_velocity else None,
             density_deviation=self.density_deviation() if keep_velocity else None,
         )
-        level = logging.INFO if converged else logging.WARNING
-        log.log(level, "%s: k = %.6e m^2 (%.6g voxel^2), porosity %.4f, Re %.2e, %d steps, converged %s, "
-                "%.1f s, %.1f MLUPS", direction, result.permeability_m2, k_lu, self.porosity, result.reynolds,
-                steps, converged, t_loop, result.mlups)
-        if result.reynolds > 0.1:
-            log.warning("pore Reynolds number %.3g is not << 1: lower the force", result.reynolds)
-        return result
 
 
 def permeability(mask: np.ndarray, voxel: float, direction: str = "x", *,

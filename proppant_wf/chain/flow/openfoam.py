@@ -51,7 +51,6 @@ import math
 import os
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -78,9 +77,10 @@ from proppant_wf.chain.flow.backend import (
     run_subprocess,
     si_value,
     stage_main,
-    tail,
     write_json_atomic,
 )
+from proppant_wf.chain.solver_process import kill_group, log_tail
+from proppant_wf.errors import OpenFOAMNotFoundError  # defined in the one error tree, exported here
 
 __all__ = [
     "OpenFOAMSettings",
@@ -107,10 +107,6 @@ STOP_FILE = "STOP"
 TOOLS = ("blockMesh", "subsetMesh", "simpleFoam")
 PARALLEL_TOOLS = ("decomposePar", "mpirun")
 DEFAULT_PROJECT_DIR = "/usr/share/openfoam"
-
-
-class OpenFOAMNotFoundError(FlowStageError):
-    """An OpenFOAM executable (simpleFoam, blockMesh, ...) is not installed."""
 
 
 # --------------------------------------------------------------------------------------------- settings
@@ -455,7 +451,7 @@ class OpenFOAMFlowSolver:
         text = log_path.read_text(errors="replace")
         if proc.returncode != 0:
             raise FlowStageError(f"{name} failed in {case} (exit status {proc.returncode}); see {log_path}\n"
-                                 + tail(text))
+                                 + log_tail(log_path))
         return text
 
     def _processes(self, n_cells: int) -> int:
@@ -670,7 +666,7 @@ class OpenFOAMFlowSolver:
                                  f"{monitor.iteration}); see {log_path}")
         if rc != 0:
             raise FlowStageError(f"simpleFoam failed in {case} (exit status {rc}); see {log_path}\n"
-                                 + tail(log_path.read_text(errors="replace")))
+                                 + log_tail(log_path))
         return monitor, _openfoam_version("".join(head)), rc
 
     def _result(self, direction: str, case: Path, force: float, u_darcy: float, u_cells: float, steps: int,
@@ -722,14 +718,7 @@ class OpenFOAMFlowSolver:
         return result
 
 
-def _kill_group(proc: subprocess.Popen) -> None:
-    """Kill the process group that ``proc`` leads (started with ``start_new_session``): it and its children."""
-    if proc.poll() is not None:
-        return
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError, AttributeError):
-        proc.kill()
+_kill_group = kill_group  # one implementation, shared with the stage runner (chain/solver_process.py)
 
 
 def _mpirun_flags() -> list[str]:

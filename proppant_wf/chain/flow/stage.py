@@ -13,11 +13,8 @@ outputs  ``mask.npy`` (solid = True, (nx, ny, nz), x–y periodic, z from the lo
          mean k, porosity, Reynolds number, iterations; the aperture w (m) and the conductivity k·w in m³,
          µm²·cm and mD·ft; and, with both backends, their relative difference.
 
-The flow case section (``flow:`` in the case file) is validated here, like the mechanisms section is by
-its plugins: ``backend`` (lbm | openfoam | both), ``voxel`` (paper: 0.02 mm), ``directions``, ``dtype``,
-``tolerance``, ``max_steps``, ``warm_start``, ``enabled``, ``viscosity``, ``fit_voxel``, ``threads`` (LB OpenMP
-threads, OpenFOAM MPI processes; not part of the stage's hash: k does not depend on it), ``target`` (LB: auto,
-cpu, gpu).
+The flow case section (``flow:`` in the case file) is :class:`proppant_wf.case.Flow`, validated with the
+rest of the case before anything runs; :func:`controls` returns it.
 """
 
 from __future__ import annotations
@@ -29,102 +26,29 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.interpolate import RegularGridInterpolator
 
-from proppant_wf.case import Case, CaseError, units
+from proppant_wf.case import FLOW_BACKENDS, Case, Flow, units
 from proppant_wf.chain.pore_space import faces as contact_faces
 from proppant_wf.chain.pore_space import voxelize
+from proppant_wf.errors import FlowError
+from proppant_wf.mechanisms import hooks
 from proppant_wf.workflow.workspace import atomic_save_npz, atomic_write_text
 
 OUTPUT = "flow.json"
 FACES_OUTPUT = "faces.npz"
 #: A coupled step's deformed faces: its ``coupling.npz`` and the coupling's ``kernel.npz``.
 FaceSource = tuple[Path, Path]
-BACKENDS = ("lbm", "openfoam")
+BACKENDS = FLOW_BACKENDS
 
 
-@dataclass(frozen=True)
-class FlowControls:
-    """The case's ``flow:`` section, validated (SI)."""
-
-    enabled: bool = True
-    backends: tuple[str, ...] = ("lbm",)
-    voxel: float = 0.04e-3  # m; the paper's 0.02 mm quadruples the cost of every voxel count in 2-D
-    directions: tuple[str, ...] = ("x", "y")
-    dtype: str = "float64"
-    tolerance: float = 1e-5
-    max_steps: int = 200_000
-    warm_start: bool = True
-    viscosity: float = 1e-3  # Pa s (water); k does not depend on it in the Darcy regime
-    fit_voxel: bool = True  # adjust the voxel (<= 5 %) so that both faces lie on voxel boundaries
-    threads: int | None = None  # None: every core this process may use
-    target: str = "auto"  # LB: cpu, gpu or auto (the GPU when cupy sees one)
-    extra: dict[str, Any] = field(default_factory=dict)
+#: The validated ``flow:`` section; its class lives with the other sections in the case module.
+FlowControls = Flow
 
 
 def controls(case: Case) -> FlowControls:
-    """Validate ``case.flow`` (one-line :class:`CaseError` naming ``flow.<field>``)."""
-    raw = dict(case.flow or {})
-    allowed = {"enabled", "backend", "voxel", "directions", "dtype", "tolerance", "max_steps", "warm_start",
-               "viscosity", "fit_voxel", "threads", "target"}
-    unknown = sorted(set(raw) - allowed)
-    if unknown:
-        raise CaseError(f"flow.{unknown[0]}: unknown field; allowed: {', '.join(sorted(allowed))}")
-    kw: dict[str, Any] = {}
-    if "backend" in raw:
-        backend = raw["backend"]
-        if backend not in (*BACKENDS, "both"):
-            raise CaseError(f"flow.backend: {backend!r} is not known; allowed: lbm, openfoam, both")
-        kw["backends"] = BACKENDS if backend == "both" else (backend,)
-    if "voxel" in raw:
-        try:
-            voxel = units.parse(raw["voxel"], "length", "flow.voxel")
-        except units.UnitError as exc:
-            raise CaseError(str(exc)) from None
-        if not 5e-6 <= voxel <= 0.2e-3:
-            raise CaseError(f"flow.voxel: {raw['voxel']!r} is out of range; allowed 0.005 mm to 0.2 mm")
-        kw["voxel"] = voxel
-    if "directions" in raw:
-        dirs = raw["directions"]
-        if not isinstance(dirs, list) or not dirs or any(d not in ("x", "y") for d in dirs):
-            raise CaseError(f"flow.directions: {dirs!r} must be a list of 'x' and/or 'y' (along the fracture)")
-        kw["directions"] = tuple(dirs)
-    if "dtype" in raw:
-        if raw["dtype"] not in ("float32", "float64"):
-            raise CaseError(f"flow.dtype: {raw['dtype']!r} is not allowed; allowed: float32, float64")
-        kw["dtype"] = raw["dtype"]
-    if "tolerance" in raw:
-        tol = raw["tolerance"]
-        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 1e-9 <= tol <= 1e-2:
-            raise CaseError(f"flow.tolerance: {tol!r} is out of range; allowed 1e-09 to 0.01")
-        kw["tolerance"] = float(tol)
-    if "max_steps" in raw:
-        steps = raw["max_steps"]
-        if isinstance(steps, bool) or not isinstance(steps, int) or not 100 <= steps <= 10_000_000:
-            raise CaseError(f"flow.max_steps: {steps!r} is out of range; allowed integers 100 to 10000000")
-        kw["max_steps"] = steps
-    for name in ("enabled", "warm_start", "fit_voxel"):
-        if name in raw:
-            if not isinstance(raw[name], bool):
-                raise CaseError(f"flow.{name}: {raw[name]!r} must be true or false")
-            kw[name] = raw[name]
-    if "threads" in raw:
-        n = raw["threads"]
-        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 1024:
-            raise CaseError(f"flow.threads: {n!r} is out of range; allowed integers 1 to 1024")
-        kw["threads"] = n
-    if "target" in raw:
-        if raw["target"] not in ("auto", "cpu", "gpu"):
-            raise CaseError(f"flow.target: {raw['target']!r} is not allowed; allowed: auto, cpu, gpu")
-        kw["target"] = raw["target"]
-    if "viscosity" in raw:
-        try:
-            mu = units.parse(raw["viscosity"], "viscosity", "flow.viscosity")
-        except units.UnitError as exc:
-            raise CaseError(str(exc)) from None
-        if not 1e-5 <= mu <= 10.0:
-            raise CaseError(f"flow.viscosity: {raw['viscosity']!r} is out of range; allowed 0.01 cP to 10000 cP")
-        kw["viscosity"] = mu
-    return FlowControls(**kw)
+    """The case's flow controls, validated by :func:`proppant_wf.case.from_dict` with every other section."""
+    return case.flow
 
 
 @dataclass(frozen=True)
@@ -137,12 +61,30 @@ class PoreSpace:
     wall_misfit: float
 
 
+@dataclass(frozen=True)
+class FlowHooks:
+    """The mechanisms acting in the flow stage (mechanisms/hooks.py), and the plate faces they made."""
+
+    pore_space: list = field(default_factory=list)  # [(mechanism, params)] with a pore_space hook
+    permeability: list = field(default_factory=list)  # [(mechanism, params)] with a permeability hook
+    plate_faces: hooks.PlateFaces | None = None  # heights of the rigid plates' faces (None: flat)
+
+
+def _face_on_columns(faces: hooks.PlateFaces, heights: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """A plate-face height grid (on the DEM plate nodes) at the voxel columns, linear between nodes as the
+    STL triangles are."""
+    interpolate = RegularGridInterpolator((faces.x, faces.y), heights)
+    gx, gy = np.meshgrid(x, y, indexing="ij")
+    return interpolate(np.column_stack([gx.ravel(), gy.ravel()])).reshape(gx.shape)
+
+
 def pore_space(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | None, voxel: float,
-               fit_faces: bool = True) -> PoreSpace:
+               fit_faces: bool = True, plate_faces: hooks.PlateFaces | None = None) -> PoreSpace:
     """Voxelize the pack between its two contact faces; write ``mask.npy``.
 
     ``faces`` gives the deformed contact faces (a coupled step: ``(coupling.npz, kernel.npz)``); without it the
-    faces are the DEM's flat plates. With ``fit_faces`` the voxel is adjusted (by at most 5 %) so that the
+    faces are the DEM's rigid plates, flat or shaped by ``plate_faces``. With
+    ``fit_faces`` the voxel is adjusted (by at most 5 %) so that the
     faces' reference planes (their medians: the face between the craters) lie on voxel boundaries
     (:func:`voxelize.fitted_grid`).
     """
@@ -155,9 +97,14 @@ def pore_space(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | N
         return (np.arange(round(lx / v)) + 0.5) * v, (np.arange(round(ly / v)) + 0.5) * v
 
     def face_heights(v: float) -> tuple[np.ndarray, np.ndarray]:
-        if faces is None:
+        if faces is None and plate_faces is None:
             shape = (round(lx / v), round(ly / v))
             return np.full(shape, bottom_z), np.full(shape, top_z)
+        if faces is None:
+            assert plate_faces is not None
+            cx, cy = columns(v)
+            return (bottom_z + _face_on_columns(plate_faces, plate_faces.bottom, cx, cy),
+                    top_z + _face_on_columns(plate_faces, plate_faces.top, cx, cy))
         f = contact_faces.deformed_faces(faces[0], dem_npz, faces[1], case, *columns(v))
         return f.bottom, f.top
 
@@ -174,7 +121,7 @@ def pore_space(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | N
     mask = voxelize.solid_mask(centers, radii, lx, ly, voxel, z_lo, z_hi, bottom_surface=(x, y, bottom),
                                top_surface=(x, y, top))
     np.save(directory / "mask.npy", mask)
-    if faces is not None:
+    if faces is not None or plate_faces is not None:
         atomic_save_npz(directory / FACES_OUTPUT, x=x, y=y, bottom=bottom, top=top)
     return PoreSpace(mask, voxel, float(np.mean(top) - np.mean(bottom)), misfit)
 
@@ -187,14 +134,57 @@ def pack_porosity(mask: np.ndarray, voxel: float, aperture: float, case: Case) -
     return fluid / (aperture * case.plates.length_x * case.plates.length_y)
 
 
+def _hooked_pore_space(directory: Path, pores: PoreSpace, acting: list) -> PoreSpace:
+    """The mechanisms' ``pore_space`` hooks on the solid fraction; ``mask.npy`` rewritten with their result.
+
+    The backends take solid or fluid voxels only: a partial fraction is refused with the mechanism named.
+    """
+    if not acting:
+        return pores
+    field_ = hooks.PoreSpaceField(pores.mask.astype(np.float64), pores.voxel, pores.aperture)
+    for mech, params in acting:
+        field_ = mech.pore_space(field_, params)
+        fraction = np.asarray(field_.solid_fraction)
+        if fraction.shape != pores.mask.shape:
+            raise FlowError(f"mechanisms.{mech.name}: pore_space returned a field of shape {fraction.shape}; "
+                            f"the pore space is {pores.mask.shape}")
+        if np.any((fraction > 0.0) & (fraction < 1.0)):
+            raise FlowError(f"mechanisms.{mech.name}: pore_space made partial solid fractions, which the flow "
+                            f"backends do not take yet (solid 1 or fluid 0 only)")
+    mask = np.asarray(field_.solid_fraction) >= 1.0
+    np.save(directory / "mask.npy", mask)
+    return PoreSpace(mask, pores.voxel, pores.aperture, pores.wall_misfit)
+
+
+def _hooked_permeability(out: dict[str, Any], acting: list) -> None:
+    """The mechanisms' ``permeability`` hooks on the backends' mean kx, ky (the solvers' own k stay in
+    ``out["backends"]``); ``out["k"]`` becomes the hooked value."""
+    if not acting:
+        return
+    ks = list(out["backends"].values())
+    k = hooks.Permeability(float(np.mean([b.get("kx", b["k"]) for b in ks])),
+                           float(np.mean([b.get("ky", b["k"]) for b in ks])),
+                           out["porosity"], out["aperture"], out["flow_height"])
+    for mech, params in acting:
+        k = mech.permeability(k, params)
+    if not (np.isfinite(k.kx) and np.isfinite(k.ky) and k.kx > 0 and k.ky > 0):
+        raise FlowError(f"mechanisms.{acting[-1][0].name}: permeability returned kx {k.kx!r}, ky {k.ky!r}; "
+                        f"must be finite and > 0")
+    out.update({"k_solver": out["k"], "k": k.k, "kx": k.kx, "ky": k.ky,
+                "hooks": {"permeability": [m.name for m, _ in acting]}})
+
+
 def run_flow(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | None = None,
-             previous: Path | None = None) -> dict[str, Any]:
+             previous: Path | None = None, hooked: FlowHooks | None = None) -> dict[str, Any]:
     """The stage: pore space, each backend as a subprocess, conductivity; writes ``flow.json``.
 
-    ``faces``: ``(coupling.npz, kernel.npz)`` of a coupled step (deformed faces), or ``None`` (flat plates).
+    ``faces``: ``(coupling.npz, kernel.npz)`` of a coupled step (deformed faces), or ``None`` (rigid plates).
+    ``hooked``: the mechanisms acting on the pore space and the permeability, and the rigid plates' faces.
     """
     flow = controls(case)
-    pores = pore_space(directory, case, dem_npz, faces, flow.voxel, flow.fit_voxel)
+    hooked = hooked or FlowHooks()
+    pores = pore_space(directory, case, dem_npz, faces, flow.voxel, flow.fit_voxel, hooked.plate_faces)
+    pores = _hooked_pore_space(directory, pores, hooked.pore_space)
     mask, voxel = pores.mask, pores.voxel
     height = mask.shape[2] * voxel  # the flow domain's height (k is over the whole domain, Eq. 7)
     out: dict[str, Any] = {"voxel": voxel, "voxel_nominal": flow.voxel, "wall_misfit_voxels": pores.wall_misfit,
@@ -219,10 +209,11 @@ def run_flow(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | Non
         result = _backend(backend).run_flow_stage(sub)
         out["backends"][backend] = _summary(result)
     ks = [b["k"] for b in out["backends"].values()]
-    k = float(np.mean(ks))
+    out["k"] = float(np.mean(ks))
+    _hooked_permeability(out, hooked.permeability)
+    k = out["k"]
     conductivity = k * height
     out.update({
-        "k": k,
         "conductivity": conductivity,
         "conductivity_mD_ft": units.convert(conductivity, "mD*ft", "conductivity"),
         "conductivity_um2_cm": units.convert(conductivity, "um2*cm", "conductivity"),

@@ -27,8 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from proppant_wf.case import Case
-from proppant_wf.chain.coupling import PLATES, Kernel, _bilinear
-from proppant_wf.physics import fracture as metrics
+from proppant_wf.chain.coupling import PLATES, Kernel
+from proppant_wf.physics import hertz
+from proppant_wf.physics.interpolation import bilinear
 
 __all__ = ["SWAP_CELLS", "FaceHeights", "crater_profile", "deformed_faces"]
 
@@ -67,17 +68,17 @@ def _local_face(coupling: dict[str, np.ndarray], plate: str, kernel: Kernel, cas
     """Face displacement ``u_z`` (plate frame, m) of one plate on the columns, with craters: ``(nx, ny)``."""
     face_x, face_y, face_u = coupling["face_x"], coupling["face_y"], coupling[f"{plate}_face_u"]
     X, Y = np.meshgrid(x, y, indexing="ij")
-    u = _bilinear(face_x, face_y, face_u[:, :, 2], X, Y)
+    u = bilinear(face_x, face_y, face_u[:, :, 2], X, Y)
     xy = coupling[f"{plate}_contact_xy"]
     if not len(xy):
         return u
     grain, rock = case.proppant, case.rock
-    e_star = metrics.effective_modulus(grain.youngs_modulus, grain.poisson_ratio, rock.youngs_modulus,
-                                       rock.poisson_ratio)
+    e_star = hertz.effective_modulus(grain.youngs_modulus, grain.poisson_ratio, rock.youngs_modulus,
+                                     rock.poisson_ratio)
     normal = -coupling[f"{plate}_contact_force"][:, 2]
     grains = coupling[f"{plate}_contact_grain"]
     radius = coupling["radius"][grains]
-    a = metrics.hertz_radius(normal, radius, e_star)
+    a = hertz.hertz_radius(normal, radius, e_star)
     indentation = coupling[f"{plate}_hertz_plate"]  # s * delta: the plate's part of each Hertz approach
     lx, ly = case.plates.length_x, case.plates.length_y
     cell = max(face_x[1] - face_x[0], face_y[1] - face_y[0])

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from proppant_wf.physics.interpolation import at_points
+
 __all__ = ["Surface", "FittedGrid", "fitted_grid", "grid_shape", "solid_mask", "porosity", "porosity_profile",
            "surface_heights"]
 
@@ -130,13 +132,11 @@ def surface_heights(surface: Surface, x: np.ndarray, y: np.ndarray) -> np.ndarra
                          f"({xs.size}, {ys.size})")
     if xs.size < 2 or ys.size < 2 or np.any(np.diff(xs) <= 0) or np.any(np.diff(ys) <= 0):
         raise ValueError("height-field coordinates must be strictly increasing with at least two points each")
-    from scipy.interpolate import RegularGridInterpolator
-
-    interp = RegularGridInterpolator((xs, ys), heights, method="linear")
     xq = np.clip(x, xs[0], xs[-1])
     yq = np.clip(y, ys[0], ys[-1])
     X, Y = np.meshgrid(xq, yq, indexing="ij")
-    return interp(np.stack([X.ravel(), Y.ravel()], axis=1)).reshape(x.size, y.size)
+    # heights are indexed [x, y]; the face interpolator takes [y, x] (physics/interpolation.py)
+    return at_points(xs, ys, heights.T, np.stack([X.ravel(), Y.ravel()], axis=1)).reshape(x.size, y.size)
 
 
 def solid_mask(centers: np.ndarray, radii: np.ndarray, box_x: float, box_y: float, voxel: float,

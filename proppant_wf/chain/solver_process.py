@@ -1,0 +1,131 @@
+"""The one runner every solver subprocess of the chain goes through (LIGGGHTS, the rock stage, the flow backends).
+
+:func:`run_solver` starts the command in its own process group (so that a kill reaches what it starts:
+mpirun's ranks, a re-executed interpreter), waits up to a timeout, kills the whole group on a timeout or a
+``KeyboardInterrupt`` (no orphaned solver keeps a core), checks that the solver wrote what it must, and
+raises the caller's :class:`~proppant_wf.errors.SolverError` kind naming the solver's log, with its last lines.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from proppant_wf.errors import TAIL_LINES, SolverError
+
+__all__ = ["SolverRun", "run_solver", "kill_group", "log_tail"]
+
+
+@dataclass(frozen=True)
+class SolverRun:
+    """A solver process that finished and wrote its outputs."""
+
+    returncode: int
+    seconds: float
+    output: str
+    """Its stdout and stderr (the screen file's text when it had one)."""
+
+
+def log_tail(path: str | Path, lines: int = TAIL_LINES) -> str:
+    """The last ``lines`` lines of the text file ``path`` ("" when it does not exist)."""
+    try:
+        text = Path(path).read_text(errors="replace")
+    except (FileNotFoundError, IsADirectoryError):
+        return ""
+    return "\n".join(text.rstrip().splitlines()[-lines:])
+
+
+def kill_group(proc: subprocess.Popen) -> None:
+    """Kill the process group that ``proc`` leads (started with ``start_new_session``): it and its children."""
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError, AttributeError):
+        proc.kill()
+
+
+def run_solver(cmd: Sequence[str], *, error: type[SolverError], log: Path, solver: str | None = None,
+               cwd: Path | None = None, env: Mapping[str, str] | None = None, timeout: float | None = None,
+               screen: Path | None = None, outputs: Sequence[Path] = (),
+               failure: Callable[[str], str | None] | None = None, hint: str = "") -> SolverRun:
+    """Run ``cmd`` to the end and return what it did, or raise ``error`` naming ``log`` with its last lines.
+
+    ``solver`` names the solver in the error (default: ``error``'s own name). ``screen`` receives the
+    process's stdout and stderr (LIGGGHTS: ``liggghts.out``, which is also its log); without one they are kept
+    in memory and, when the run fails, appended to ``log`` (the stage's own log), so that the one file the
+    error names holds everything. ``outputs`` must exist after a zero exit; they are removed before the start,
+    so that an old file cannot pass for this run's. ``failure`` reads the output and returns the solver's own
+    failure line, if any (a solver may report an error and still exit 0). ``hint`` is added when the process
+    cannot start or fails before writing its log (a wrong interpreter, a missing package).
+    """
+    name = solver or error.solver
+    for path in outputs:
+        path.unlink(missing_ok=True)
+    started, clock = time.time(), time.perf_counter()
+    with open(screen, "w") if screen is not None else contextlib.nullcontext() as out:
+        try:
+            proc = subprocess.Popen(list(cmd), cwd=cwd, env=None if env is None else dict(env), text=True,
+                                    stdout=out if out is not None else subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    start_new_session=True)
+        except OSError as exc:
+            raise error(f"{name}: cannot start {cmd[0]!r} ({exc.strerror}){_sep(hint)}", solver=name) from exc
+        captured, timed_out = _wait(proc, timeout)
+    seconds = time.perf_counter() - clock
+    output = screen.read_text(errors="replace") if screen is not None else captured
+    reasons = [f"ran past {timeout} s and was killed"] if timed_out else _failures(proc.returncode, output,
+                                                                                    outputs, failure)
+    if not reasons:
+        return SolverRun(proc.returncode, seconds, output)
+    if not _written_since(log, started):
+        reasons.append(f"before writing {log.name}{_sep(hint)}")
+    if screen is None and output.strip():
+        with open(log, "a") as fh:
+            fh.write(f"--- output of {' '.join(map(str, cmd))} ---\n{output}")
+    raise error("; ".join(reasons), log, solver=name)
+
+
+def _wait(proc: subprocess.Popen, timeout: float | None) -> tuple[str, bool]:
+    """Wait for ``proc``: its captured output ("" with a screen file) and whether it ran past ``timeout``.
+
+    On a timeout, or anything that stops the wait (``KeyboardInterrupt``), the whole process group is killed.
+    """
+    try:
+        captured, _ = proc.communicate(timeout=timeout)
+        return captured or "", False
+    except subprocess.TimeoutExpired:
+        kill_group(proc)
+        captured, _ = proc.communicate()
+        return captured or "", True
+    except BaseException:  # KeyboardInterrupt, SystemExit: the solver must not live on without its parent
+        kill_group(proc)
+        proc.wait()
+        raise
+
+
+def _failures(returncode: int, output: str, outputs: Sequence[Path],
+              failure: Callable[[str], str | None] | None) -> list[str]:
+    """Why a finished run failed (empty: it did not)."""
+    reasons = [f"exit status {returncode}"] if returncode != 0 else []
+    own = failure(output) if failure is not None else None
+    if own:
+        reasons.append(own)
+    missing = [p.name for p in outputs if not p.exists()]
+    if returncode == 0 and missing:
+        reasons.append(f"exit status 0 without writing {', '.join(missing)}")
+    return reasons
+
+
+def _written_since(log: Path, started: float) -> bool:
+    """Whether ``log`` was written by this run (the 1 s slack covers file systems with coarse mtimes)."""
+    return log.is_file() and log.stat().st_mtime >= started - 1.0
+
+
+def _sep(hint: str) -> str:
+    return f"; {hint}" if hint else ""

@@ -1,0 +1,115 @@
+"""The run's figures: ``width.png`` and ``conductivity.png`` against closure pressure (from the SI
+:class:`~proppant_wf.results.summary.RunSummary`, converted to MPa, psi, mm, mD*ft and um2*cm on the axes), and
+maps of the contact faces of a coupled run (``maps/faces_<step>.png``, from the coupling's ``coupling.npz``).
+
+matplotlib is imported only when a figure is drawn (the Agg backend: no display needed).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from proppant_wf.case import units
+from proppant_wf.chain import coupling as coupling_stage
+from proppant_wf.results.summary import RunSummary
+from proppant_wf.workflow.record import RunResult
+
+
+def _pyplot() -> Any:
+    """matplotlib's pyplot on the Agg backend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _pressure_axes(title: str, ylabel: str) -> tuple[Any, Any]:
+    """A figure with closure pressure in MPa below and psi above."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    ax.set_xlabel("closure pressure (MPa)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3, which="both")
+    top = ax.secondary_xaxis("top", functions=(lambda x: x * 1e6 / units.PSI, lambda x: x * units.PSI / 1e6))
+    top.set_xlabel("closure pressure (psi)")
+    return fig, ax
+
+
+def _save(fig: Any, path: Path, dpi: int = 120) -> None:
+    """Save a figure atomically (a temporary file renamed into place) and close it."""
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=dpi)
+    _pyplot().close(fig)
+    tmp.replace(path)
+
+
+def plot_conductivity(path: Path, summary: RunSummary) -> None:
+    """Conductivity against closure pressure on a log scale, in mD*ft (µm²·cm on the right)."""
+    fig, ax = _pressure_axes(summary.case_name, "fracture conductivity (mD·ft)")
+    ax.semilogy(units.convert(summary.closure_pressure, "MPa", "pressure"),
+                units.convert(summary.conductivity, "mD*ft", "conductivity"), "s-", color="tab:red")
+    per = units.UNITS["conductivity"]["mD*ft"] / units.UNITS["conductivity"]["um2*cm"]
+    right = ax.secondary_yaxis("right", functions=(lambda y: y * per, lambda y: y / per))
+    right.set_ylabel("fracture conductivity (µm²·cm)")
+    _save(fig, path)
+
+
+def plot_width(path: Path, summary: RunSummary) -> None:
+    """Aperture (and the transducer width where it differs) against closure pressure, in mm."""
+    fig, ax = _pressure_axes(summary.case_name, "fracture width (mm)")
+    p = units.convert(summary.closure_pressure, "MPa", "pressure")
+    w = units.convert(summary.aperture, "mm", "length")
+    t = units.convert(summary.transducer_width, "mm", "length")
+    ax.plot(p, w, "o-", color="tab:blue", label="aperture (flow)")
+    if np.any(np.abs(w - t) > 1e-12):
+        ax.plot(p, t, "s--", color="tab:orange", label="transducer (far faces)")
+        ax.legend()
+    _save(fig, path)
+
+
+def plot_faces(folder: Path, result: RunResult) -> None:
+    """Per closure pressure: von Mises stress and u_z of both contact faces, with the contacts (paper Figs. 15,
+    18, 20)."""
+    folder.mkdir(exist_ok=True)
+    for record in result.steps:
+        with np.load(record.path(coupling_stage.ROCK_OUTPUT)) as c:
+            data = {k: c[k] for k in c.files}
+        fig = _faces_figure(data)
+        pressure = float(record.info["closure_pressure"])
+        fig.suptitle(f"{result.case.name}: {units.format_quantity(pressure, 'MPa', 'pressure')} "
+                     f"({units.format_quantity(pressure, 'psi', 'pressure')}), Ra top "
+                     f"{units.convert(float(data['top_ra']), 'um', 'length'):.1f} um, bottom "
+                     f"{units.convert(float(data['bottom_ra']), 'um', 'length'):.1f} um")
+        _save(fig, folder / f"faces_{record.name.removeprefix('dem-')}.png", dpi=110)
+
+
+def _faces_figure(data: dict[str, np.ndarray]) -> Any:
+    """The 2 x 2 maps of one step (rows: plates; columns: von Mises in MPa, u_z in um), contacts as circles
+    sized by their normal force; lengths in mm."""
+    plt = _pyplot()
+    mm = units.UNITS["length"]["mm"]
+    fx, fy = data["face_x"] / mm, data["face_y"] / mm
+    fig, axes = plt.subplots(2, 2, figsize=(9.5, 8.2))
+    for row, plate in enumerate(coupling_stage.PLATES):
+        xy, force = data[f"{plate}_contact_xy"] / mm, -data[f"{plate}_contact_force"][:, 2]
+        size = 4.0 + 60.0 * force / max(float(force.max()) if force.size else 1.0, 1e-30)
+        for col, (field, label, cmap) in enumerate((
+                (units.convert(data[f"{plate}_von_mises"], "MPa", "pressure"), "von Mises stress (MPa)", "inferno"),
+                (units.convert(data[f"{plate}_face_u"][:, :, 2], "um", "length"), "u_z (um, into the plate < 0)",
+                 "viridis"))):
+            ax = axes[row, col]
+            mesh = ax.pcolormesh(fx, fy, field, shading="gouraud", cmap=cmap)
+            ax.scatter(xy[:, 0], xy[:, 1], s=size, facecolors="none", edgecolors="white", linewidths=0.6)
+            ax.set_aspect("equal")
+            ax.set_title(f"{plate} plate: {label}", fontsize=9)
+            ax.set_xlabel("x (mm)")
+            ax.set_ylabel("y (mm)")
+            fig.colorbar(mesh, ax=ax, shrink=0.85)
+    return fig

@@ -1,0 +1,174 @@
+"""The SI summary of a run: one entry per closure pressure, the one table that the result files, the plots and
+``--fidelity full`` read (units are converted only where a file or a plot is written).
+
+Widths (docs/coupling.md): ``aperture`` is the fracture width that flow sees, the mean gap between the deformed
+contact faces; ``transducer_width`` is the distance between the plates' far faces as a conductivity cell's
+transducers measure it (it includes the elastic compression of the plate bodies). Without the coupling (rigid
+plates with Hertz contacts) the two are the same. ``embedment_depth`` is the paper's: the width reduction,
+less the reduction of the same pack between rigid plates for a multilayer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from proppant_wf.chain import coupling as coupling_stage
+from proppant_wf.physics import fracture
+from proppant_wf.workflow.record import RunResult
+from proppant_wf.workflow.workspace import StageRecord
+
+NAN = float("nan")
+RUN_FIELDS = ("case_name", "coupled", "has_flow")  # of the whole run; every other field has one entry per pressure
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """A run, one array entry per closure pressure, SI (NaN where the run has no such stage)."""
+
+    case_name: str
+    coupled: bool  # the DEM coupled to the FE rock plates (else rigid plates, Hertz contacts)
+    has_flow: bool  # a flow stage ran at each closure pressure
+    closure_pressure: np.ndarray  # Pa
+    aperture: np.ndarray  # m, the width that flow sees
+    initial_aperture: np.ndarray  # m, after the seating step (the same at every pressure)
+    width_reduction: np.ndarray  # 1, (initial aperture - aperture) / initial aperture
+    quasi_static: np.ndarray  # bool: the DEM step held within dem.max_steps
+    plate_force: np.ndarray  # N, on the top plate
+    top_plate_contacts: np.ndarray  # int, grains touching the top plate
+    dem_steps: np.ndarray  # int
+    transducer_width: np.ndarray  # m, far face to far face
+    initial_transducer_width: np.ndarray  # m
+    transducer_width_reduction: np.ndarray  # 1
+    embedment_depth: np.ndarray  # m, the paper's (module docstring)
+    embedment_ratio: np.ndarray  # 1, embedment depth / initial aperture
+    rigid_width_reduction: np.ndarray  # m, of the rigid-plate reference; NaN without one
+    rp_top: np.ndarray  # m, peak height of the deformed top contact face
+    rv_top: np.ndarray  # m, valley depth
+    ra_top: np.ndarray  # m, mean roughness
+    rp_bottom: np.ndarray  # m
+    rv_bottom: np.ndarray  # m
+    ra_bottom: np.ndarray  # m
+    max_von_mises_top: np.ndarray  # Pa
+    max_von_mises_bottom: np.ndarray  # Pa
+    coupling_iterations: np.ndarray  # int, 0 without the coupling
+    coupling_converged: np.ndarray  # bool, False without the coupling
+    coupling_residual: np.ndarray  # m, the last width change between iterations
+    rock_seconds: np.ndarray  # s, in the FE rock solver
+    kx: np.ndarray  # m^2, mean of the flow backends, over the pore domain between the faces (paper Eq. 7)
+    ky: np.ndarray  # m^2
+    permeability: np.ndarray  # m^2, the flow stage's k (mean of the backends and directions)
+    porosity: np.ndarray  # 1, of the pack between the faces
+    conductivity: np.ndarray  # m^3, k w (paper Eq. 1)
+    flow_backend_difference: np.ndarray  # 1, (k_second - k_first) / k_first of two backends; NaN with one
+
+    def __len__(self) -> int:
+        return int(np.asarray(self.closure_pressure).size)
+
+    @classmethod
+    def filled(cls, case_name: str, closure_pressure: Any, coupled: bool = False, has_flow: bool = False,
+               **columns: Any) -> RunSummary:
+        """A summary that knows only ``columns`` (e.g. a stand-in for the chain): the other per-pressure fields
+        are NaN, ``False`` (flags) or 0 (counts)."""
+        p = np.asarray(closure_pressure, dtype=float)
+        blank: dict[str, np.ndarray] = {}
+        for f in dataclasses.fields(cls):
+            if f.name in RUN_FIELDS or f.name == "closure_pressure":
+                continue
+            default = _BLANK.get(f.name, NAN)
+            blank[f.name] = np.asarray(columns.pop(f.name)) if f.name in columns else np.full(p.size, default)
+        if columns:
+            raise TypeError(f"RunSummary has no field {sorted(columns)[0]!r}")
+        return cls(case_name=case_name, coupled=coupled, has_flow=has_flow, closure_pressure=p, **blank)
+
+
+_BLANK: dict[str, object] = {"quasi_static": False, "coupling_converged": False, "top_plate_contacts": 0,
+                             "dem_steps": 0, "coupling_iterations": 0}
+
+
+def summarize(result: RunResult) -> RunSummary:
+    """The SI summary of a finished run, from its stage records (``dem.npz``, ``coupling.npz``, the stages'
+    info)."""
+    initial, initial_t = _widths(result.seating)
+    steps = [_dem_step(result, n, initial, initial_t) | _rock_step(result, record) | _flow_step(result, n)
+             for n, record in enumerate(result.steps)]
+    columns = {f.name: np.array([step[f.name] for step in steps])
+               for f in dataclasses.fields(RunSummary) if f.name not in RUN_FIELDS}
+    return RunSummary(case_name=result.case.name, coupled=result.coupled, has_flow=bool(result.flow), **columns)
+
+
+def _widths(record: StageRecord) -> tuple[float, float]:
+    """(aperture, transducer width) of a closure step (the same for a step without rock plates)."""
+    info = record.info
+    if "aperture" in info:
+        return float(info["aperture"]), float(info["transducer_width"])
+    return float(info["width"]), float(info["width"])
+
+
+def _dem_step(result: RunResult, n: int, initial: float, initial_t: float) -> dict[str, Any]:
+    """Pressure, widths and embedment of the n-th closure step (and its rigid-plate reference)."""
+    record = result.steps[n]
+    width, transducer = _widths(record)
+    with np.load(record.path("dem.npz")) as d:
+        out: dict[str, Any] = {
+            "closure_pressure": float(d["closure_pressure"]),
+            "aperture": width,
+            "initial_aperture": initial,
+            "width_reduction": fracture.width_reduction_ratio(initial, width),
+            "quasi_static": bool(d["held"]),
+            "plate_force": float(d["plate_force"]),
+            "top_plate_contacts": int(np.sum(d["wall_contact_mesh"] == 0)),
+            "dem_steps": int(d["steps"]),
+        }
+    rigid = None
+    if result.reference:
+        rigid = float(result.reference[0].info["width"]) - float(result.reference[n + 1].info["width"])
+    depth = fracture.embedment_depth(initial, width, rigid)
+    return out | {
+        "transducer_width": transducer,
+        "initial_transducer_width": initial_t,
+        "transducer_width_reduction": fracture.width_reduction_ratio(initial_t, transducer),
+        "embedment_depth": depth,
+        "embedment_ratio": fracture.embedment_ratio(depth, initial),
+        "rigid_width_reduction": NAN if rigid is None else rigid,
+    }
+
+
+def _rock_step(result: RunResult, record: StageRecord) -> dict[str, Any]:
+    """The deformed faces' roughness, the plates' stress and the coupling's convergence of a closure step."""
+    if not result.coupled:
+        out: dict[str, Any] = {f"{key}_{plate}": NAN for plate in coupling_stage.PLATES
+                               for key in ("rp", "rv", "ra", "max_von_mises")}
+        return out | {"coupling_iterations": 0, "coupling_converged": False, "coupling_residual": NAN,
+                      "rock_seconds": 0.0}
+    out = {}
+    with np.load(record.path(coupling_stage.ROCK_OUTPUT)) as c:
+        for plate in coupling_stage.PLATES:
+            for key in ("rp", "rv", "ra"):
+                out[f"{key}_{plate}"] = float(c[f"{plate}_{key}"])
+            out[f"max_von_mises_{plate}"] = float(np.max(c[f"{plate}_von_mises"]))
+    info = record.info
+    return out | {"coupling_iterations": int(info["coupling_iterations"]),
+                  "coupling_converged": bool(info["coupling_converged"]),
+                  "coupling_residual": float(info["coupling_residual"]),
+                  "rock_seconds": float(info["rock_seconds"])}
+
+
+def _flow_step(result: RunResult, n: int) -> dict[str, float]:
+    """Permeability and conductivity of the n-th closure pressure (NaN without a flow stage)."""
+    if not result.flow:
+        return {k: NAN for k in ("kx", "ky", "permeability", "porosity", "conductivity", "flow_backend_difference")}
+    info = result.flow[n].info
+    backends = info["backends"].values()
+    # a mechanism's permeability hook leaves its kx, ky at the top (the solvers' own stay per backend)
+    return {
+        "kx": float(info.get("kx", np.mean([b.get("kx", NAN) for b in backends]))),
+        "ky": float(info.get("ky", np.mean([b.get("ky", NAN) for b in backends]))),
+        "permeability": float(info["k"]),
+        "porosity": float(info["porosity"]),
+        "conductivity": float(info["conductivity"]),
+        "flow_backend_difference": float(info.get("backend_difference", NAN)),
+    }

@@ -1,0 +1,177 @@
+"""Mechanisms in the solver chain: declared hooks, refusal of what the chain cannot run, and a test-only
+plugin (tests/plugins, found through the entry-point group) that changes the chain's result at each hook."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from proppant_wf import mechanisms as mech_mod
+from proppant_wf.mechanisms import Mechanism, hooks
+
+ROOT = Path(__file__).resolve().parents[1]
+PLUGINS = Path(__file__).resolve().parent / "plugins"
+TINY = {
+    "name": "hooks",
+    "proppant": {"type": "ceramic", "sieve": "20/40"},
+    "rock": "sandstone_2h",
+    "plates": {"length_x": "2.4 mm", "length_y": "2.4 mm", "thickness": "5 mm"},
+    "closure_pressures": ["13.8 MPa", "27.6 MPa"],
+    "coupling": {"enabled": False},
+    "flow": {"backend": "lbm", "voxel": "0.04 mm"},
+}
+
+
+def pwf(*args: str, plugins: bool = True) -> subprocess.CompletedProcess:
+    env = dict(os.environ)
+    if plugins:
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PLUGINS), env.get("PYTHONPATH")) if p)
+    return subprocess.run([sys.executable, "-m", "proppant_wf.cli", *args], capture_output=True, text=True, env=env,
+                          cwd=ROOT)
+
+
+def write_case(folder: Path, name: str, **sections) -> Path:
+    path = folder / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(TINY | {"name": name} | sections))
+    return path
+
+
+def table(out: Path) -> dict[str, np.ndarray]:
+    header, *rows = (out / "results.csv").read_text().splitlines()
+    cols = header.split(",")
+    numeric = [c for c in cols if c not in ("quasi_static", "coupling_converged")]
+    return {c: np.array([float(r.split(",")[cols.index(c)]) for r in rows]) for c in numeric}
+
+
+def dem_lines(stderr: str) -> list[str]:
+    return [ln for ln in stderr.splitlines() if "] dem " in ln and ("cached" in ln or " s  " in ln)]
+
+
+# -- declarations ---------------------------------------------------------------------------------------
+
+def test_a_declared_hook_must_be_implemented_and_an_implemented_one_declared():
+    with pytest.raises(TypeError, match="declares"):
+        type("Liar", (Mechanism,), {"name": "liar", "chain_hooks": (hooks.PORE_SPACE,)})
+    with pytest.raises(TypeError, match="without declaring"):
+        type("Hidden", (Mechanism,), {"name": "hidden", "permeability": lambda self, k, p: k})
+    with pytest.raises(TypeError, match="unknown hook"):
+        type("Typo", (Mechanism,), {"name": "typo", "chain_hooks": ("pore_spaces",)})
+
+
+def test_in_solver_chain_follows_the_declared_hooks():
+    reg = mech_mod.registry()
+    assert mech_mod.in_solver_chain(reg["embedment"]) and reg["embedment"].chain_hooks == (hooks.INTRINSIC,)
+    assert mech_mod.in_solver_chain(reg["softening"]) and hooks.MATERIAL in reg["softening"].chain_hooks
+    for name in ("crushing", "roughness", "fines", "plasticity", "creep"):
+        assert not mech_mod.in_solver_chain(reg[name]), name
+
+
+def test_the_plugin_group_brings_the_test_mechanisms():
+    code = ("from proppant_wf import mechanisms as m; r = m.registry(); "
+            "print(sorted(n for n in r if n.startswith('test_')), [r[n].chain_hooks for n in sorted(r) "
+            "if n.startswith('test_')])")
+    env = dict(os.environ, PYTHONPATH=str(PLUGINS))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout
+    assert "'test_bump', 'test_clog', 'test_fast_only', 'test_scale', 'test_shrink'" in out
+    assert "('plate_faces',)" in out and "()" in out
+
+
+# -- refusal ----------------------------------------------------------------------------------------------
+
+def test_run_refuses_the_rough_shale_case_before_any_solver(tmp_path):
+    out = tmp_path / "out"
+    proc = pwf("run", "cases/ceramic_monolayer_shale_rough.yaml", "--out", str(out), plugins=False)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].endswith(
+        "mechanisms.roughness: not in the solver chain yet; pwf compare/diagnose use it at --fidelity fast "
+        "(pwf run --fast-only-mechanisms ignore runs the chain without it and records that)")
+    assert not any(out.glob("stages/*")) and not (out / "results.csv").exists()
+
+
+def test_a_plugin_without_chain_hooks_is_refused_too(tmp_path):
+    proc = pwf("run", str(write_case(tmp_path, "fast_only", mechanisms={"test_fast_only": {}})),
+               "--out", str(tmp_path / "out"))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert "mechanisms.test_fast_only: not in the solver chain yet" in proc.stderr
+
+
+def test_plate_faces_with_coupled_fe_plates_are_refused(tmp_path):
+    proc = pwf("run", str(write_case(tmp_path, "coupled_bump", coupling={"enabled": True},
+                                     mechanisms={"test_bump": {}})), "--out", str(tmp_path / "out"))
+    assert proc.returncode == 2 and "mechanisms.test_bump: changes the plate faces" in proc.stderr
+
+
+# -- the chain through each hook (real LIGGGHTS and lbmpy) --------------------------------------------------
+
+@pytest.fixture(scope="module")
+def baseline(tmp_path_factory):
+    root = tmp_path_factory.mktemp("hooks")
+    proc = pwf("run", str(write_case(root, "base")), "--out", str(root / "out"))
+    assert proc.returncode == 0, proc.stderr
+    return root, table(root / "out")
+
+
+def run_with(baseline, name: str, mechanisms: dict, *extra: str) -> tuple[dict[str, np.ndarray], str, Path]:
+    root, _ = baseline
+    proc = pwf("run", str(write_case(root, name, mechanisms=mechanisms)), "--out", str(root / "out"), *extra)
+    assert proc.returncode == 0, proc.stderr
+    return table(root / "out"), proc.stderr, root / "out"
+
+
+@pytest.mark.solver
+def test_fast_only_mechanism_ignored_on_request_runs_the_same_chain_and_says_so(baseline):
+    got, stderr, out = run_with(baseline, "base", {"crushing": {}}, "--fast-only-mechanisms", "ignore")
+    assert all("cached" in ln for ln in dem_lines(stderr))  # exactly the chain without it
+    assert np.array_equal(got["conductivity_mD_ft"], baseline[1]["conductivity_mD_ft"])
+    record = json.loads((out / "mechanisms.json").read_text())
+    assert record["left_out"] == ["crushing"] and "embedment" in record["applied"]
+
+
+@pytest.mark.solver
+def test_permeability_hook_scales_the_conductivity_and_reruns_only_the_flow(baseline):
+    got, stderr, _ = run_with(baseline, "scaled", {"test_scale": {"factor": 0.5}})
+    assert all("cached" in ln for ln in dem_lines(stderr))
+    # the CSV keeps 6 significant digits
+    np.testing.assert_allclose(got["conductivity_mD_ft"], 0.5 * baseline[1]["conductivity_mD_ft"], rtol=5e-6)
+    np.testing.assert_allclose(got["kx_um2"], 0.5 * baseline[1]["kx_um2"], rtol=5e-6)
+    got2, stderr2, _ = run_with(baseline, "scaled", {"test_scale": {"factor": 0.25}})
+    assert all("cached" in ln for ln in dem_lines(stderr2)) and stderr2.count("flow p") and "flow p1" in stderr2
+    np.testing.assert_allclose(got2["conductivity_mD_ft"], 0.25 * baseline[1]["conductivity_mD_ft"], rtol=5e-6)
+
+
+@pytest.mark.solver
+def test_pore_space_hook_clogs_the_pores_and_lowers_k(baseline):
+    got, stderr, _ = run_with(baseline, "clogged", {"test_clog": {"layers": 2}})
+    assert all("cached" in ln for ln in dem_lines(stderr))
+    assert np.all(got["kx_um2"] < 0.95 * baseline[1]["kx_um2"])
+    assert np.array_equal(got["width_mm"], baseline[1]["width_mm"])
+
+
+@pytest.mark.solver
+def test_between_increments_hook_edits_the_grains_in_the_running_dem(baseline):
+    got, stderr, out = run_with(baseline, "shrunk", {"test_shrink": {"fraction": 0.05}})
+    lines = dem_lines(stderr)
+    assert "cached" in lines[0] and not any("cached" in ln for ln in lines[1:])  # seating is before the hook
+    assert "1 deleted" in stderr
+    assert np.all(got["width_mm"] < baseline[1]["width_mm"] - 0.02)  # 5 % smaller grains: ~0.04 mm thinner
+    dem_npz = sorted(out.glob("stages/dem-p2-*/dem.npz"), key=lambda p: p.stat().st_mtime)[-1]
+    with np.load(dem_npz) as d:
+        assert d["radius"].max() < 0.84e-3 / 2 * 0.95**2 + 1e-12  # shrunk twice (after seating and p1)
+
+
+@pytest.mark.solver
+def test_plate_faces_hook_shapes_the_dem_plates_and_the_pore_space(baseline):
+    got, stderr, out = run_with(baseline, "bumped", {"test_bump": {"amplitude": "40 um"}})
+    assert not any("cached" in ln for ln in dem_lines(stderr))
+    assert not np.array_equal(got["width_mm"], baseline[1]["width_mm"])
+    faces = sorted(out.glob("stages/flow-p1-*/faces.npz"), key=lambda p: p.stat().st_mtime)[-1]
+    with np.load(faces) as f:
+        assert 30e-6 < np.ptp(f["bottom"]) / 2 < 41e-6 and np.ptp(f["top"]) == 0.0
