@@ -15,7 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from proppant_wf import __version__
+from proppant_wf import __version__, mechanisms
 from proppant_wf.case import load
 from proppant_wf.errors import CaseError, SolverError
 
@@ -125,11 +125,11 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command in ("compare", "diagnose", "calibrate", "synth"):
         return _evidence(args)
     case = load(args.case)
-    from proppant_wf import mechanisms
-
     mechanisms.resolve(case)  # the mechanisms section is validated by the plugins that own it
     if args.command == "check":
         print(f"{args.case}: valid case '{case.name}'")
+        for name in mechanisms.chain_plan(case, "ignore").left_out:  # valid, but pwf run would refuse it
+            print(f"{args.case}: note: {mechanisms.not_in_chain_message(name)}", file=sys.stderr)
         return 0
     return _run(case, args)
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 __all__ = ["PwfError", "CaseError", "StudyError", "InputError", "RockInputError", "FlowInputError", "SolverError",
            "DemError", "RockError", "FlowError", "OpenFOAMNotFoundError", "RockStageError", "FlowStageError",
-           "TAIL_LINES"]
+           "TAIL_LINES", "log_tail"]
 
 TAIL_LINES = 15
 """How many of a failed solver's last log lines its error shows."""
@@ -118,9 +118,14 @@ RockStageError = RockError
 FlowStageError = FlowError
 
 
-def _tail(log: Path, lines: int) -> str:
-    # imported here, not at the top: solver_process imports this module (and the tail helper lives there,
-    # next to the runner that writes the logs)
-    from proppant_wf.chain.solver_process import log_tail
+def log_tail(path: str | Path, lines: int = TAIL_LINES) -> str:
+    """The last ``lines`` lines of the text file ``path`` ("" when it does not exist): what an error shows."""
+    try:
+        text = Path(path).read_text(errors="replace")
+    except (FileNotFoundError, IsADirectoryError):
+        return ""
+    return "\n".join(text.rstrip().splitlines()[-lines:])
 
+
+def _tail(log: Path, lines: int) -> str:
     return log_tail(log, lines)

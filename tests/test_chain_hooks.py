@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import yaml
@@ -96,6 +97,12 @@ def test_run_refuses_the_rough_shale_case_before_any_solver(tmp_path):
     assert not any(out.glob("stages/*")) and not (out / "results.csv").exists()
 
 
+def test_check_accepts_the_rough_shale_case_and_notes_what_run_would_refuse():
+    proc = pwf("check", "cases/ceramic_monolayer_shale_rough.yaml", plugins=False)
+    assert proc.returncode == 0 and "valid case" in proc.stdout
+    assert "note: mechanisms.roughness: not in the solver chain yet" in proc.stderr
+
+
 def test_a_plugin_without_chain_hooks_is_refused_too(tmp_path):
     proc = pwf("run", str(write_case(tmp_path, "fast_only", mechanisms={"test_fast_only": {}})),
                "--out", str(tmp_path / "out"))
@@ -133,6 +140,9 @@ def test_fast_only_mechanism_ignored_on_request_runs_the_same_chain_and_says_so(
     assert np.array_equal(got["conductivity_mD_ft"], baseline[1]["conductivity_mD_ft"])
     record = json.loads((out / "mechanisms.json").read_text())
     assert record["left_out"] == ["crushing"] and "embedment" in record["applied"]
+    with h5py.File(out / "results.h5") as h5:
+        assert json.loads(h5.attrs["mechanisms"])["left_out"] == ["crushing"]
+    assert "left out (fast model only, --fast-only-mechanisms ignore): crushing" in stderr
 
 
 @pytest.mark.solver

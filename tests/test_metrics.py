@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from proppant_wf.physics import fracture as metrics
-from proppant_wf.physics import hertz, surfaces
+from proppant_wf.physics import hertz, interpolation, surfaces
 
 L = 9e-3
 GRID = np.linspace(0.0, L, 37)  # 36 cells: 12 per block, block boundaries on nodes
@@ -100,3 +100,34 @@ def test_hertz_helpers():
     assert hertz.plate_share(20e9, 0.25, 20e9, 0.25) == pytest.approx(0.5)
     assert hertz.plate_share(60e9, 0.25, 20e9, 0.25) == pytest.approx(0.75)
     assert hertz.hertz_approach(np.array([-1.0]), np.array([1e-3]), e_star)[0] == 0.0
+
+
+def test_hertz_forms_agree():
+    """The force, coefficient and same-material forms of physics/hertz.py are the approach formula's."""
+    e_star, radius = hertz.effective_modulus(60e9, 0.25, 20e9, 0.25), 0.3e-3
+    delta = hertz.hertz_approach(np.array([10.0]), radius, e_star)
+    assert hertz.hertz_force(delta, radius, e_star)[0] == pytest.approx(10.0, rel=1e-12)
+    coefficient_form = hertz.approach_coefficient(radius) * e_star ** (-2 / 3) * 10.0 ** (2 / 3)
+    assert coefficient_form == pytest.approx(delta[0], rel=1e-12)
+    assert hertz.pair_modulus(60e9, 0.25) == pytest.approx(hertz.effective_modulus(60e9, 0.25, 60e9, 0.25), rel=1e-14)
+
+
+def test_bilinear_interpolation_of_face_fields():
+    gx, gy = np.linspace(0.0, 4.0, 9), np.linspace(1.0, 4.0, 7)
+    field = 0.5 + 2.0 * gx[None, :] - 0.75 * gy[:, None] + 0.375 * gx[None, :] * gy[:, None]  # bilinear
+    rng = np.random.default_rng(4)
+    x, y = rng.uniform(0.0, 4.0, 200), rng.uniform(1.0, 4.0, 200)
+    exact = 0.5 + 2.0 * x - 0.75 * y + 0.375 * x * y
+    np.testing.assert_allclose(interpolation.bilinear(gx, gy, field, x, y), exact, rtol=1e-13)
+    np.testing.assert_allclose(interpolation.at_points(gx, gy, field, np.column_stack([x, y])), exact, rtol=1e-13)
+    i, j, w = interpolation.node_weights(gx, gy, x, y)
+    np.testing.assert_allclose(w.sum(axis=1), 1.0, rtol=1e-15)
+    assert interpolation.at_points(gx, gy, field, np.zeros((0, 2))).shape == (0,)
+    # off the grid: clamped, a fill value, or wrapped around a periodic face
+    assert interpolation.bilinear(gx, gy, field, 5.0, 2.0) == pytest.approx(field[2, -1])
+    assert interpolation.bilinear(gx, gy, field, 5.0, 2.0, outside=-1.0) == -1.0
+    periodic = np.sin(2 * np.pi * gx / 4.0)[None, :] * np.cos(2 * np.pi * (gy - 1.0) / 3.0)[:, None]
+    on, off = (interpolation.bilinear(gx, gy, periodic, xq, 2.2, periodic=True) for xq in (1.3, 1.3 + 8.0))
+    assert off == pytest.approx(on, rel=1e-12)
+    assert interpolation.bilinear(gx, gy, periodic, -0.3, 2.2, periodic=True) == pytest.approx(
+        interpolation.bilinear(gx, gy, periodic, 3.7, 2.2), rel=1e-12)

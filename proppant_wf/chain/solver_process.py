@@ -17,7 +17,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from proppant_wf.errors import TAIL_LINES, SolverError
+from proppant_wf.errors import SolverError, log_tail  # log_tail: re-exported, the runner's callers use it
 
 __all__ = ["SolverRun", "run_solver", "kill_group", "log_tail"]
 
@@ -32,13 +32,6 @@ class SolverRun:
     """Its stdout and stderr (the screen file's text when it had one)."""
 
 
-def log_tail(path: str | Path, lines: int = TAIL_LINES) -> str:
-    """The last ``lines`` lines of the text file ``path`` ("" when it does not exist)."""
-    try:
-        text = Path(path).read_text(errors="replace")
-    except (FileNotFoundError, IsADirectoryError):
-        return ""
-    return "\n".join(text.rstrip().splitlines()[-lines:])
 
 
 def kill_group(proc: subprocess.Popen) -> None:

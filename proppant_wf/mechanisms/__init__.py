@@ -34,6 +34,7 @@ from importlib import metadata
 from typing import Any
 
 from proppant_wf.case import units
+from proppant_wf.errors import CaseError
 from proppant_wf.mechanisms import hooks
 
 ENTRY_POINT_GROUP = "proppant_wf.mechanisms"
@@ -73,8 +74,6 @@ class Parameter:
         return units.format_quantity(si_value, self.unit, self.dimension)
 
     def parse(self, value: Any, field: str) -> float:
-        from proppant_wf.case import CaseError
-
         if self.dimension is None:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise CaseError(f"{field}: {value!r} is not a number; allowed {self.bounds[0]:g} to {self.bounds[1]:g}")
@@ -261,8 +260,6 @@ def register(mech: Mechanism | type) -> Mechanism:
 
 
 def get(name: str) -> Mechanism:
-    from proppant_wf.case import CaseError
-
     reg = registry()
     if name not in reg:
         raise CaseError(f"mechanisms.{name}: unknown mechanism; allowed: {', '.join(sorted(reg))}")
@@ -276,8 +273,6 @@ def catalogue() -> list[str]:
 
 def parse_params(mech: Mechanism, raw: Any, prefix: str | None = None, case=None) -> dict[str, float]:
     """Validate one mechanism's parameter mapping (units, ranges) → SI dict with defaults filled."""
-    from proppant_wf.case import CaseError
-
     prefix = prefix or f"mechanisms.{mech.name}"
     if raw is None or raw is True or raw == {}:
         raw = {}
@@ -354,8 +349,6 @@ def chain_plan(case, fast_only: str = "refuse", mechanisms=None) -> ChainPlan:
     loop's fitted models). Raises :class:`~proppant_wf.errors.CaseError` (one line) for a mechanism the chain
     cannot run, unless ``fast_only == "ignore"``, which leaves it out and records its name.
     """
-    from proppant_wf.case import CaseError
-
     if fast_only not in FAST_ONLY_CHOICES:
         raise CaseError(f"--fast-only-mechanisms: {fast_only!r} is not allowed; "
                         f"allowed: {', '.join(FAST_ONLY_CHOICES)}")

@@ -114,6 +114,7 @@ def write_h5(path: Path, result: RunResult, summary: RunSummary) -> None:
         h5.attrs["case_resolved"] = json.dumps({k: result.case.section(k) for k in (
             "proppant", "size_distribution", "concentration", "rock", "plates", "closure_pressures", "dem")})
         h5.attrs["created"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+        h5.attrs["mechanisms"] = json.dumps(result.mechanisms)  # applied through the chain hooks, and left out
         for key, value in solver_versions().items():
             h5.attrs[f"version_{key}"] = value
         _copy_npz(h5.create_group("pack"), result.pack.path("pack.npz"))

@@ -103,7 +103,9 @@ def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.P
 
     flow_records = _flow_steps(chain, case, records[1:])
     atomic_write_text(ws.root / MECHANISMS_OUTPUT, json.dumps(plan.record(), indent=1) + "\n")
-    result = RunResult(case, ws, pack_record, records[0], records[1:], reference, flow_records)
+    if plan.left_out:
+        progress.note(f"left out (fast model only, --fast-only-mechanisms ignore): {', '.join(plan.left_out)}")
+    result = RunResult(case, ws, pack_record, records[0], records[1:], reference, flow_records, plan.record())
 
     progress.start("results")
     results.write(result)

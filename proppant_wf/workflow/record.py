@@ -24,6 +24,9 @@ class RunResult:
     steps: list[StageRecord]
     reference: list[StageRecord] = field(default_factory=list)  # seating + steps between rigid plates, or []
     flow: list[StageRecord] = field(default_factory=list)  # one permeability stage per closure pressure, or []
+    # the mechanisms the run applied through their chain hooks and the fast-only ones it left out on request
+    # (mechanisms.ChainPlan.record: {"applied": {name: {hooks, parameters}}, "left_out": [names]})
+    mechanisms: dict = field(default_factory=dict)
 
     @property
     def coupled(self) -> bool:
