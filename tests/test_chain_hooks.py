@@ -135,14 +135,14 @@ def run_with(baseline, name: str, mechanisms: dict, *extra: str) -> tuple[dict[s
 
 @pytest.mark.solver
 def test_fast_only_mechanism_ignored_on_request_runs_the_same_chain_and_says_so(baseline):
-    got, stderr, out = run_with(baseline, "base", {"crushing": {}}, "--fast-only-mechanisms", "ignore")
+    got, stderr, out = run_with(baseline, "base", {"roughness": {}}, "--fast-only-mechanisms", "ignore")
     assert all("cached" in ln for ln in dem_lines(stderr))  # exactly the chain without it
     assert np.array_equal(got["conductivity_mD_ft"], baseline[1]["conductivity_mD_ft"])
     record = json.loads((out / "mechanisms.json").read_text())
-    assert record["left_out"] == ["crushing"] and "embedment" in record["applied"]
+    assert record["left_out"] == ["roughness"] and "embedment" in record["applied"]
     with h5py.File(out / "results.h5") as h5:
-        assert json.loads(h5.attrs["mechanisms"])["left_out"] == ["crushing"]
-    assert "left out (fast model only, --fast-only-mechanisms ignore): crushing" in stderr
+        assert json.loads(h5.attrs["mechanisms"])["left_out"] == ["roughness"]
+    assert "left out (fast model only, --fast-only-mechanisms ignore): roughness" in stderr
 
 
 @pytest.mark.solver
@@ -167,14 +167,16 @@ def test_pore_space_hook_clogs_the_pores_and_lowers_k(baseline):
 
 @pytest.mark.solver
 def test_between_increments_hook_edits_the_grains_in_the_running_dem(baseline):
-    got, stderr, out = run_with(baseline, "shrunk", {"test_shrink": {"fraction": 0.05}})
+    shrink = {"test_shrink": {"max_radius": "0.35 mm", "min_radius": "0.33 mm"}}
+    got, stderr, out = run_with(baseline, "shrunk", shrink)
     lines = dem_lines(stderr)
     assert "cached" in lines[0] and not any("cached" in ln for ln in lines[1:])  # seating is before the hook
-    assert "1 deleted" in stderr
-    assert np.all(got["width_mm"] < baseline[1]["width_mm"] - 0.02)  # 5 % smaller grains: ~0.04 mm thinner
-    dem_npz = sorted(out.glob("stages/dem-p2-*/dem.npz"), key=lambda p: p.stat().st_mtime)[-1]
-    with np.load(dem_npz) as d:
-        assert d["radius"].max() < 0.84e-3 / 2 * 0.95**2 + 1e-12  # shrunk twice (after seating and p1)
+    # the edits act at once: the DEM holds again at the seating pressure, then the hook has nothing left to do
+    assert "round 1 after grain edits" in lines[1] and sum("round" in ln for ln in lines) == 1
+    assert "deleted" in stderr and len(lines) == 4
+    assert np.all(got["width_mm"] < baseline[1]["width_mm"] - 0.02)  # no grain over 0.7 mm across now
+    with np.load(next(out.glob("stages/dem-p2-*/dem.npz"))) as d:
+        assert d["radius"].max() <= 0.35e-3 and d["radius"].min() >= 0.33e-3
 
 
 @pytest.mark.solver

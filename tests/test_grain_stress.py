@@ -59,13 +59,17 @@ def test_the_grains_mean_stress_is_the_closure_pressure(tmp_path, layers):
                       concentration={"layers": layers})
     result = pipeline.run(case, tmp_path, pipeline.Progress(quiet=True))
     step = result.steps[-1]
-    gs = grains.grain_set(step.path("dem.npz"), case)
-    volume = 4 / 3 * np.pi * gs.radius**3
+    exact = grains.grain_set(step.path("dem.npz"), case, branch="contact")
+    volume = 4 / 3 * np.pi * exact.radius**3
     with np.load(step.path("dem.npz")) as d:
         force, gap = float(d["plate_force"]), float(d["width"])
         has_pairs = d["pair_contact_force"].shape[0] > 0
-    total = float(np.sum(volume * gs.stress[:, 2, 2]))
+    total = float(np.sum(volume * exact.stress[:, 2, 2]))
     assert total == pytest.approx(-force * gap, rel=0.02)
     assert has_pairs == (layers > 1)
-    loaded = gs.octahedral_shear_stress > 0
-    assert loaded.any() and np.all(gs.stress[loaded, 2, 2] <= 0) and gs.closure_pressure == pytest.approx(13.8e6)
+    # the paper's form (R n) differs from it by each contact's overlap over R: a few per cent at most here
+    paper = grains.grain_set(step.path("dem.npz"), case)
+    loaded = paper.octahedral_shear_stress > 0
+    ratio = paper.octahedral_shear_stress[loaded] / exact.octahedral_shear_stress[loaded]
+    assert np.all(ratio >= 1.0 - 1e-9) and np.all(ratio < 1.1)
+    assert loaded.any() and np.all(paper.stress[loaded, 2, 2] <= 0) and paper.closure_pressure == pytest.approx(13.8e6)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from proppant_wf import case as case_mod
 from proppant_wf import mechanisms as mech_mod
-from proppant_wf.mechanisms import crushing
+from proppant_wf.mechanisms import crushing, hooks
+from proppant_wf.physics.grain_stress import octahedral_shear_stress
 
 CATALOGUE = ["crushing", "softening", "roughness", "fines", "plasticity", "creep"]
 
@@ -71,7 +74,8 @@ def test_resolve_parses_units_and_fills_defaults():
     ({"crushing": {"strength": "1 GPa GPa"}}, "mechanisms.crushing.strength"),
     ({"crushing": {"strength": "2 MPa"}}, "mechanisms.crushing.strength: '2 MPa' is out of range; allowed 5 MPa"),
     ({"crushing": {"strength": 50}}, "mechanisms.crushing.strength: 50 has no unit"),
-    ({"crushing": {"stregth": "50 MPa"}}, "mechanisms.crushing.stregth: unknown parameter; allowed: strength"),
+    ({"crushing": {"stregth": "50 MPa"}},
+     "mechanisms.crushing.stregth: unknown parameter; allowed: min_fragment_radius, seed, strength"),
     ({"softening": {"modulus_ratio": 3}}, "mechanisms.softening.modulus_ratio: 3 is out of range"),
     ({"teleport": {}}, "mechanisms.teleport: unknown mechanism; allowed:"),
     ({"creep": "fast"}, "mechanisms.creep: must be a mapping"),
@@ -85,15 +89,41 @@ def test_bad_mechanism_sections_name_the_field(section, words):
 
 def test_crushing_replaces_a_grain_by_four_fragments_of_equal_volume():
     m = mech_mod.get("crushing")
-    params = m.defaults()
-    particles = {"centers": np.zeros((2, 3)), "radii": np.array([0.3e-3, 0.3e-3]),
-                 "stress": np.array([1e9, 1e6]), "proppant": "sand"}
-    out = m.replace_crushed(particles, params)
-    assert out["radii"].size == 5 and out["crushed"] == 1
-    frag = np.sort(out["radii"][1:])
-    assert frag == pytest.approx(1.4559 * 0.3e-3 * np.array([0.33, 0.33, 0.5, 0.5]))
-    assert np.sum(frag**3) == pytest.approx(0.3e-3**3, rel=0.01)
+    params = m.defaults() | {"weibull_modulus": 1000.0}
+    r = 0.3e-3
+    stress = np.zeros((2, 3, 3))
+    stress[:, 2, 2] = [-1e9, -1e6]  # the first far above the strength, the second far below
+    grains = hooks.GrainSet(np.array([1, 2]), np.array([[1e-3, 1e-3, r], [2e-3, 1e-3, r]]), np.full(2, r), stress,
+                            octahedral_shear_stress(stress), 13.8e6, "sand")
+    out = m.between_increments(grains, params)
+    assert out.count == 5 and list(out.grain_id) == [2, -1, -1, -1, -1]
+    frag = np.sort(out.radius[1:])
+    assert frag == pytest.approx(crushing.FRAGMENT_SCALE * r * np.array([1 / 3, 1 / 3, 0.5, 0.5]), rel=1e-12)
+    assert np.sum(frag**3) == pytest.approx(r**3, rel=1e-12)  # volume and mass exactly
+    # unscaled, the fragments sit inside the parent without overlapping; the R/2 pair along the load (z)
+    centres, unscaled = out.position[1:], out.radius[1:] / crushing.FRAGMENT_SCALE
+    assert np.all(np.linalg.norm(centres - grains.position[0], axis=1) + unscaled <= r * (1 + 1e-12))
+    gap = np.linalg.norm(centres[:, None] - centres[None], axis=2) - (unscaled[:, None] + unscaled[None])
+    assert gap[np.triu_indices(4, 1)].min() >= -1e-12 * r
+    assert np.allclose(np.abs(centres[:2, 2] - r), r / 2)
     assert crushing.characteristic_stress(1.0, 1.0) == pytest.approx(np.sqrt(2) / (2 * np.pi))
+    # the comminution limit: a grain whose R/3 fragment would be below it does not crush
+    tiny = dataclasses.replace(grains, radius=np.full(2, 0.1e-3))
+    assert m.between_increments(tiny, params | {"min_fragment_radius": 0.06e-3}) is tiny
+
+
+def test_crushing_strengths_are_weibull_and_repeatable():
+    m = mech_mod.get("crushing")
+    params = m.defaults() | {"weibull_modulus": 3.0}
+    n = 4000
+    stress = np.zeros((n, 3, 3))
+    stress[:, 2, 2] = -50e6 * 3 / np.sqrt(2)  # sigma_s = the strength at R_ref: P(crush) = 1 - 1/e
+    grains = hooks.GrainSet(np.arange(1, n + 1), np.zeros((n, 3)), np.full(n, crushing.R_REF), stress,
+                            octahedral_shear_stress(stress), 27.6e6, "sand")
+    first = m.crushed(grains, params)
+    assert first.mean() == pytest.approx(1 - np.exp(-1), abs=0.03)
+    assert np.array_equal(first, m.crushed(grains, params))  # the same grains on a rerun
+    assert not m.crushed(dataclasses.replace(grains, proppant="ceramic"), params).mean() > 0.05
 
 
 def test_softening_material_hook_lowers_the_rock_modulus_with_soak_time():

@@ -4,7 +4,8 @@ the edits a mechanism makes to it, turned into LIGGGHTS commands for the next st
 A :meth:`~proppant_wf.mechanisms.Mechanism.between_increments` hook gets the :class:`GrainSet` after each
 closure pressure's hold and returns the set it wants; :func:`grain_edits` is the difference, which the next
 DEM step applies right after its restart (``run 0``, then ``include edits.in``): grains created first (so
-that LIGGGHTS never reuses a deleted id), then sizes and positions set, then grains deleted.
+that LIGGGHTS never reuses a deleted id), then sizes and positions set, then grains deleted, then the created
+grains grown to size.
 """
 
 from __future__ import annotations
@@ -19,19 +20,21 @@ from proppant_wf.case.units import exact
 from proppant_wf.chain.dem import GRAIN_TYPE
 from proppant_wf.chain.pack import Pack
 from proppant_wf.mechanisms.hooks import GrainSet
+from proppant_wf.physics.fragments import FRAGMENT_SCALE
 from proppant_wf.physics.grain_stress import grain_stress, octahedral_shear_stress
 
 EDITS_FILE = "edits.in"
 
 
-def grain_set(dem_npz: Path, case: Case) -> GrainSet:
-    """The grains of a finished DEM step with the stress inside each from all its contacts (Eq. 3)."""
+def grain_set(dem_npz: Path, case: Case, branch: str = "radius") -> GrainSet:
+    """The grains of a finished DEM step with the stress inside each from all its contacts (Eq. 3; ``branch``:
+    see :func:`~proppant_wf.physics.grain_stress.grain_stress`)."""
     with np.load(dem_npz) as d:
         ids, position, radius = d["grain_id"], d["position"], d["radius"]
         stress = grain_stress(ids, position, radius, wall_grain=d["wall_contact_grain"],
                               wall_point=d["wall_contact_point"], wall_force=d["wall_contact_force"],
                               pair_ids=d["pair_contact_ids"][:, :2], pair_force=d["pair_contact_force"],
-                              box_x=case.plates.length_x, box_y=case.plates.length_y)
+                              box_x=case.plates.length_x, box_y=case.plates.length_y, branch=branch)
         pressure = float(d["closure_pressure"])
     return GrainSet(ids.copy(), position.copy(), radius.copy(), stress, octahedral_shear_stress(stress), pressure,
                     case.proppant.name)
@@ -73,12 +76,22 @@ def grain_edits(before: GrainSet, after: GrainSet) -> GrainEdits | None:
     return None if edits.empty else edits
 
 
+GROW_FROM = 1.0 / FRAGMENT_SCALE  # created grains start this small (crushing fragments: exactly unscaled)
+GROW_STAGES, GROW_STEPS = 10, 500  # then grow to full size in GROW_STAGES runs of GROW_STEPS steps
+
+
 def edits_deck(edits: GrainEdits, density: float) -> str:
-    """LIGGGHTS commands that apply ``edits`` (``density``: the DEM's grain density, kg/m^3)."""
+    """LIGGGHTS commands that apply ``edits`` (``density``: the DEM's grain density, kg/m^3).
+
+    Created grains are inserted at ``GROW_FROM`` of their radius (fragments then sit inside their parent
+    without overlaps) and grown in ``GROW_STAGES`` runs under a viscous drag whose time scale is one run:
+    inserted at full size they would overlap and fly off (../shared/notes/solvers.md, "Crushing").
+    """
     lines = [f"# {len(edits.created)} created, {len(edits.changed)} changed, {len(edits.deleted)} deleted"]
-    for k, (x, y, z, r) in enumerate(edits.created):
+    new_ids = edits.first_new_id + np.arange(len(edits.created))
+    for gid, (x, y, z, r) in zip(new_ids, edits.created, strict=True):
         lines.append(f"create_atoms {GRAIN_TYPE} single {exact(x)} {exact(y)} {exact(z)} units box remap yes")
-        lines.append(f"set atom {edits.first_new_id + k} diameter {exact(2 * r)} density {exact(density)}")
+        lines.append(f"set atom {gid} diameter {exact(2 * r * GROW_FROM)} density {exact(density)}")
     for gid, x, y, z, r in edits.changed:
         lines.append(f"set atom {int(gid)} x {exact(x)} y {exact(y)} z {exact(z)} diameter {exact(2 * r)} "
                      f"density {exact(density)}")
@@ -86,7 +99,23 @@ def edits_deck(edits: GrainEdits, density: float) -> str:
         lines.append("group pwf_deleted id " + " ".join(str(int(g)) for g in edits.deleted))
         lines.append("delete_atoms group pwf_deleted compress no")
         lines.append("group pwf_deleted delete")
+    if len(edits.created):
+        lines += _growth(new_ids, edits.created[:, 3], density)
     return "\n".join(lines) + "\n"
+
+
+def _growth(ids: np.ndarray, radii: np.ndarray, density: float) -> list[str]:
+    """Grow the created grains from ``GROW_FROM`` of their radius to full size, with drag while they do."""
+    mass = density * 4.0 / 3.0 * np.pi * float(np.mean(radii**3))
+    lines = [f"group pwf_new id {ids[0]}:{ids[-1]}",
+             f"variable pwf_drag equal {exact(mass)}/({GROW_STEPS}*dt)",
+             "fix pwf_grow_drag pwf_new viscous ${pwf_drag}"]
+    for stage in range(1, GROW_STAGES + 1):
+        scale = GROW_FROM + (1.0 - GROW_FROM) * stage / GROW_STAGES
+        lines += [f"set atom {gid} diameter {exact(2 * r * scale)} density {exact(density)}"
+                  for gid, r in zip(ids, radii, strict=True)]
+        lines.append(f"run {GROW_STEPS}")
+    return lines + ["unfix pwf_grow_drag", "group pwf_new delete", "variable pwf_drag delete"]
 
 
 def edited_pack(pack: Pack, grains: GrainSet) -> Pack:

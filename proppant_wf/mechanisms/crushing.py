@@ -2,31 +2,38 @@
 
 Characteristic stress: the octahedral shear stress (Eq. 4) of the grain stress tensor (Eq. 3); for a grain
 loaded by two opposing contact forces F along z, sigma_zz = 3F/(2 pi R^2) and sigma_s = sqrt(2)/3 sigma_zz.
-A crushed grain is replaced by four fragments, two of 0.5 R and two of 0.33 R, scaled by 1.4559 to keep the
-volume (Zheng and Tannant 2019).
+A crushed grain is replaced by four fragments, two of R/2 and two of R/3, scaled to keep the volume
+(physics/fragments.py; Zheng and Tannant 2019).
 
 The strength is size dependent (Weibull): sigma_c(R) = strength (R / R_ref)^(-3/m), R_ref = 0.3 mm, and spread
 over the grains with Weibull modulus m, so the crushed fraction is 1 - exp(-(sigma_s/sigma_c)^m). ``strength`` is
-that of frac sand; ceramic proppant is ``CERAMIC_RATIO`` times stronger (API RP 19C crush classes of ISP/LWC
-ceramics against Northern White sand are 3–5x; not in the paper), so a ceramic series is the crush-resistant
-reference that makes crushing identifiable.
+that of frac sand (paper Table 3: 50 MPa); ceramic proppant is ``CERAMIC_RATIO`` times stronger (API RP 19C
+crush classes of ISP/LWC ceramics against Northern White sand are 3–5x; Table 1 gives none), so a ceramic series
+is the crush-resistant reference that makes crushing identifiable.
+
+Solver chain (``between_increments``): after each hold every grain's sigma_s from all its contacts is held
+against its own strength sigma_c(R) w_i, w_i = (-ln u_i)^(1/m) with u_i uniform, seeded by the grain's id (so a
+rerun crushes the same grains and P(crush) = 1 - exp(-(sigma_s/sigma_c)^m), as in the fast model). Crushed
+grains become their fragments; the chain holds again at the same closure pressure until none crushes. Grains
+whose R/3 fragment would be smaller than ``min_fragment_radius`` do not crush (the comminution limit that ends
+a cascade).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
-from proppant_wf.mechanisms import Mechanism, Parameter
+from proppant_wf.mechanisms import Mechanism, Parameter, hooks
+from proppant_wf.physics.fragments import FRAGMENT_RADII, FRAGMENT_SCALE, SAUTER_RATIO, fragments
 
-FRAGMENT_RADII = (0.5, 0.5, 0.33, 0.33)
-FRAGMENT_SCALE = 1.4559
 R_REF = 0.3e-3
 CERAMIC_RATIO = 4.0
-SAUTER_FRAGMENTS = sum((FRAGMENT_SCALE * f) ** 3 for f in FRAGMENT_RADII) / sum((FRAGMENT_SCALE * f) ** 2
-                                                                                 for f in FRAGMENT_RADII)
+SAUTER_FRAGMENTS = SAUTER_RATIO
 MAX_CRUSHED = 0.9
+__all__ = ["Crushing", "characteristic_stress", "FRAGMENT_RADII", "FRAGMENT_SCALE"]
 
 
 def characteristic_stress(force, radius):
@@ -34,15 +41,25 @@ def characteristic_stress(force, radius):
     return math.sqrt(2.0) / 3.0 * 3.0 * force / (2.0 * math.pi * radius**2)
 
 
+def weibull_factors(grain_id: np.ndarray, modulus: float, seed: int) -> np.ndarray:
+    """Each grain's strength factor, Weibull distributed with scale 1: (-ln(1 - u))^(1/m), u seeded by (seed, id)."""
+    u = np.array([np.random.default_rng([seed, int(g)]).random() for g in grain_id])
+    return (-np.log1p(-u)) ** (1.0 / modulus)
+
+
 class Crushing(Mechanism):
     name = "crushing"
     parameters = (
         Parameter("strength", "MPa", (5e6, 1e9), 50e6, "log-uniform", "pressure",
                   doc="crushing strength of sand grains of radius R_ref (paper Eq. 5)"),
-        Parameter("weibull_modulus", "", (1.0, 30.0), 3.0, "uniform", None, fit=False,
+        Parameter("weibull_modulus", "", (1.0, 1000.0), 3.0, "uniform", None, fit=False,
                   doc="spread of strength over the grains and its size dependence"),
+        Parameter("min_fragment_radius", "mm", (1e-6, 1e-3), 0.05e-3, "log-uniform", "length", fit=False,
+                  doc="comminution limit: no fragment smaller than this (the chain's cascade ends there)"),
+        Parameter("seed", "", (0.0, 1e9), 0.0, fit=False, doc="seed of the grains' strengths"),
     )
-    doc = "Grain crushing by the octahedral-shear criterion; fragments 0.5R/0.33R x1.4559."
+    doc = "Grain crushing by the octahedral-shear criterion; fragments R/2, R/3 scaled to keep the volume."
+    chain_hooks = (hooks.BETWEEN_INCREMENTS,)
 
     def strength_of(self, proppant_name: str, params, radius):
         ratio = CERAMIC_RATIO if proppant_name == "ceramic" else 1.0
@@ -60,29 +77,29 @@ class Crushing(Mechanism):
         c = state.crushed
         state.sauter = 1.0 / ((1.0 - c) / state.sauter + c / (SAUTER_FRAGMENTS * state.sauter))
 
-    # the fragment rule, not yet a chain hook (the chain's crushing: issue 11)
-    def replace_crushed(self, particles, params):
-        centers = np.asarray(particles["centers"], dtype=float)
-        radii = np.asarray(particles["radii"], dtype=float)
-        stress = np.asarray(particles["stress"], dtype=float)
-        proppant = particles.get("proppant", "sand")
-        broken = stress > self.strength_of(proppant, params, radii)
+    # solver chain
+    def crushed(self, grains: hooks.GrainSet, params) -> np.ndarray:
+        """Which grains of the set break (Eq. 5 with each grain's own Weibull strength)."""
+        strength = self.strength_of(grains.proppant, params, grains.radius)
+        strength = strength * weibull_factors(grains.grain_id, params["weibull_modulus"], int(params["seed"]))
+        breakable = grains.radius * FRAGMENT_SCALE * min(FRAGMENT_RADII) >= params["min_fragment_radius"]
+        return (grains.octahedral_shear_stress > strength) & breakable & (grains.grain_id >= 0)
+
+    def between_increments(self, grains: hooks.GrainSet, params) -> hooks.GrainSet:
+        broken = self.crushed(grains, params)
         if not broken.any():
-            return particles
-        keep_c, keep_r = centers[~broken], radii[~broken]
-        new_c, new_r = [keep_c], [keep_r]
-        # tetrahedral offsets so the fragments sit inside the parent's volume
-        offsets = np.array([[1, 1, 1], [-1, -1, 1], [-1, 1, -1], [1, -1, -1]], dtype=float) / math.sqrt(3.0)
-        for c, r in zip(centers[broken], radii[broken], strict=True):
-            fr = FRAGMENT_SCALE * r * np.array(FRAGMENT_RADII)
-            new_c.append(c + offsets * (r - fr)[:, None] * 0.5)
-            new_r.append(fr)
-        out = dict(particles)
-        out["centers"] = np.vstack(new_c)
-        out["radii"] = np.concatenate(new_r)
-        out["stress"] = np.zeros(out["radii"].size)
-        out["crushed"] = int(broken.sum())
-        return out
+            return grains
+        parts = [fragments(grains.position[i], grains.radius[i], grains.stress[i]) for i in np.flatnonzero(broken)]
+        keep = ~broken
+        n_new = 4 * len(parts)
+        return dataclasses.replace(
+            grains,
+            grain_id=np.concatenate([grains.grain_id[keep], np.full(n_new, hooks.GrainSet.NEW_GRAIN)]),
+            position=np.vstack([grains.position[keep], *[p for p, _ in parts]]),
+            radius=np.concatenate([grains.radius[keep], *[r for _, r in parts]]),
+            stress=np.concatenate([grains.stress[keep], np.zeros((n_new, 3, 3))]),
+            octahedral_shear_stress=np.concatenate([grains.octahedral_shear_stress[keep], np.zeros(n_new)]),
+        )
 
 
 MECHANISM = Crushing

@@ -35,8 +35,9 @@ def rows(result: RunResult) -> list[dict[str, object]]:
 def write(result: RunResult) -> None:
     """Write all result files into the run directory (each atomically)."""
     root = result.workspace.root
-    # the result files depend only on the stages' outputs: skip the rewrite when none changed
-    key = data_hash({r.name: r.outputs for r in result.records})
+    # the result files depend only on the stages' outputs and the mechanisms' record: skip the rewrite when
+    # none changed
+    key = data_hash({"stages": {r.name: r.outputs for r in result.records}, "mechanisms": result.mechanisms})
     stamp = root / "results.key"
     if stamp.exists() and stamp.read_text() == key and all((root / f).exists() for f in RESULT_FILES):
         return

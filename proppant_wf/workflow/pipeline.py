@@ -166,52 +166,91 @@ def _dem_key(chain: ChainSteps) -> dict[str, Any]:
     return key
 
 
+MAX_CASCADE_ROUNDS = 12  # holds again at one closure pressure while between_increments hooks change the grains
+
+
 def _closure_steps(chain: ChainSteps, case: Case, pack: packing.Pack, pressures: list[tuple[str, float]],
                    coupled: bool, prefix: str) -> list[StageRecord]:
-    """One stage per closure pressure, each starting from the state of the one before; the mechanisms'
-    ``between_increments`` hooks act between them."""
-    ws, progress = chain.ws, chain.progress
-    dem_inputs = {k: case.section(k) for k in ("proppant", "rock", "plates", "dem")} | _dem_key(chain)
-    inner = coupling.inner_workspace(ws) if coupled else None
-    stl_faces = None if chain.faces is None else (chain.faces.bottom.T, chain.faces.top.T)
+    """One stage per closure pressure, each starting from the state of the one before. After each hold the
+    mechanisms' ``between_increments`` hooks see the grains; while they change them (crushing) the DEM holds
+    again at the same pressure with the edited grains (a cascade of rounds, each a stage of its own)."""
     records: list[StageRecord] = []
     previous: StageRecord | None = None
-    edits: grains.GrainEdits | None = None
     for index, (tag, pressure) in enumerate(pressures):
-        label = f"{prefix.replace('-', ' ')}dem {index}/{len(pressures) - 1} " \
-                f"{format_quantity(pressure, 'MPa', 'pressure')} ({format_quantity(pressure, 'psi', 'pressure')})"
-        progress.start(label)
-        upstream = previous or chain.pack_record
-        step_key: dict[str, Any] = {"closure_pressure": pressure, "step": index}
-        text = None
-        if edits is not None:
-            step_key["grain_edits"] = edits.key()
-            text = grains.edits_deck(edits, case.proppant.density * case.dem.density_scale)
-        if coupled:
-            assert inner is not None
-            record = ws.stage(
-                f"{prefix}dem-{tag}",
-                inputs=dem_inputs | coupling.hashed_inputs(case) | step_key,
-                upstream=[upstream],
-                run=lambda d, p=pressure, t=tag, prev=previous, up=upstream, pk=pack, e=text: coupling.pressure_stage(
-                    d, inner, case, pk, t, p, prev, up, log=progress.note, edits=e),
-                outputs=list(coupling.OUTPUTS),
-            )
+        record = _dem_stage(chain, case, pack, DemStep(prefix, tag, pressure, index, len(pressures)), previous,
+                            coupled)
+        tally = {"grains_created": 0, "grains_deleted": 0, "grains_changed": 0}
+        for round_ in range(1, MAX_CASCADE_ROUNDS + 1):
+            pack, edits = _between_increments(chain, case, pack, record)
+            if edits is None:
+                break
+            tally = {"grains_created": tally["grains_created"] + len(edits.created),
+                     "grains_deleted": tally["grains_deleted"] + len(edits.deleted),
+                     "grains_changed": tally["grains_changed"] + len(edits.changed)}
+            step = DemStep(prefix, tag, pressure, index, len(pressures), round_, edits, tally)
+            record = _dem_stage(chain, case, pack, step, record, coupled)
         else:
-            prev_dir = previous.directory if previous else None
-            record = ws.stage(
-                f"{prefix}dem-{tag}",
-                inputs=dem_inputs | step_key,
-                upstream=[upstream],
-                run=lambda d, p=pressure, t=tag, prev=prev_dir, pk=pack, e=text: dem.run_step(
-                    d, case, pk, p, t, prev, edits=e, faces=stl_faces),
-                outputs=list(dem.OUTPUTS),
-            )
-        progress.done(label, record, _detail(record, coupled))
+            chain.progress.note(f"{tag}: the grains still changed after {MAX_CASCADE_ROUNDS} rounds at "
+                                f"{format_quantity(pressure, 'MPa', 'pressure')}; going on with the last hold")
         records.append(record)
         previous = record
-        pack, edits = _between_increments(chain, case, pack, record)
     return records
+
+
+@dataclass(frozen=True)
+class DemStep:
+    """One DEM stage: a closure pressure's first hold (``round_`` 0) or a cascade round after grain edits."""
+
+    prefix: str
+    tag: str
+    pressure: float
+    index: int
+    count: int
+    round_: int = 0
+    edits: grains.GrainEdits | None = None
+    tally: dict[str, int] | None = None  # grain edits at this pressure so far (rounds 1, 2, ...)
+
+    @property
+    def name(self) -> str:
+        return f"{self.prefix}dem-{self.tag}" + (f"-round{self.round_}" if self.round_ else "")
+
+    @property
+    def label(self) -> str:
+        mpa, psi = (format_quantity(self.pressure, unit, "pressure") for unit in ("MPa", "psi"))
+        where = f"{mpa} ({psi})"
+        again = f", round {self.round_} after grain edits" if self.round_ else ""
+        return f"{self.prefix.replace('-', ' ')}dem {self.index}/{self.count - 1} {where}{again}"
+
+
+def _dem_stage(chain: ChainSteps, case: Case, pack: packing.Pack, step: DemStep, previous: StageRecord | None,
+               coupled: bool) -> StageRecord:
+    """The stage of one DEM step (coupled to the FE plates or not), from ``previous`` (None: the pack)."""
+    ws, progress = chain.ws, chain.progress
+    progress.start(step.label)
+    inputs = {k: case.section(k) for k in ("proppant", "rock", "plates", "dem")} | _dem_key(chain) | {
+        "closure_pressure": step.pressure, "step": step.index}
+    text, extra = None, {}
+    if step.edits is not None:
+        inputs |= {"grain_edits": step.edits.key(), "round": step.round_}
+        text = grains.edits_deck(step.edits, case.proppant.density * case.dem.density_scale)
+        extra = dict(step.tally or {}) | {"round": step.round_}
+    lig_tag = step.tag + (f"r{step.round_}" if step.round_ else "")  # LIGGGHTS needs new fix ids after a restart
+    upstream = previous or chain.pack_record
+    if coupled:
+        inner = coupling.inner_workspace(ws)
+        record = ws.stage(step.name, inputs=inputs | coupling.hashed_inputs(case), upstream=[upstream],
+                          run=lambda d: coupling.pressure_stage(d, inner, case, pack, lig_tag, step.pressure, previous,
+                                                                upstream, log=progress.note, edits=text) | extra,
+                          outputs=list(coupling.OUTPUTS))
+    else:
+        stl_faces = None if chain.faces is None else (chain.faces.bottom.T, chain.faces.top.T)
+        prev_dir = previous.directory if previous else None
+        record = ws.stage(step.name, inputs=inputs, upstream=[upstream],
+                          run=lambda d: dem.run_step(d, case, pack, step.pressure, lig_tag, prev_dir, edits=text,
+                                                     faces=stl_faces) | extra,
+                          outputs=list(dem.OUTPUTS))
+    progress.done(step.label, record, _detail(record, coupled))
+    return record
 
 
 def _between_increments(chain: ChainSteps, case: Case, pack: packing.Pack, record: StageRecord
@@ -255,7 +294,7 @@ def _flow_steps(chain: ChainSteps, case: Case, steps: list[StageRecord]) -> list
         upstream_kernel, kernel_npz = [kernel], kernel.path(coupling.KERNEL_OUTPUT)
     records: list[StageRecord] = []
     for step in steps:
-        tag = step.name.removeprefix("dem-")
+        tag = step.name.removeprefix("dem-").split("-")[0]  # the pressure's tag (cascade rounds: "-roundN")
         label = f"flow {tag} ({'+'.join(flow.backends)}, {flow.voxel * 1e3:g} mm voxels)"
         progress.start(label)
         previous = records[-1].directory if records else None

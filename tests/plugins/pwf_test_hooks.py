@@ -11,17 +11,24 @@ from proppant_wf.mechanisms import Mechanism, Parameter, hooks
 
 
 class Shrink(Mechanism):
-    """Every grain loses a fraction of its radius between increments (and one grain is deleted)."""
+    """Grains larger than ``max_radius`` shrink to it and grains smaller than ``min_radius`` are taken out.
+
+    Idempotent, as a between_increments hook must be for its cascade to end: the chain holds again at the same
+    pressure while the hook changes the grains.
+    """
 
     name = "test_shrink"
-    parameters = (Parameter("fraction", "", (0.0, 0.5), 0.05),)
+    parameters = (Parameter("max_radius", "mm", (0.0, 1e-3), 0.36e-3, dimension="length"),
+                  Parameter("min_radius", "mm", (0.0, 1e-3), 0.0, dimension="length"))
     chain_hooks = (hooks.BETWEEN_INCREMENTS,)
 
     def between_increments(self, grains, params):
-        keep = np.arange(grains.count) != int(np.argmin(grains.radius))  # the smallest grain goes
+        keep = grains.radius >= params["min_radius"]
+        radius = np.minimum(grains.radius[keep], params["max_radius"])
+        if keep.all() and np.array_equal(radius, grains.radius):
+            return grains
         return dataclasses.replace(grains, grain_id=grains.grain_id[keep], position=grains.position[keep],
-                                   radius=grains.radius[keep] * (1.0 - params["fraction"]),
-                                   stress=grains.stress[keep],
+                                   radius=radius, stress=grains.stress[keep],
                                    octahedral_shear_stress=grains.octahedral_shear_stress[keep])
 
 

@@ -91,6 +91,7 @@ log = logging.getLogger("proppant_wf.flow_lbm")
 
 LOG_FILE = "flow_lbm.log"
 _PDFS = "pdfs"
+_FRACTION = "fraction"
 
 
 # --------------------------------------------------------------------------------------------- settings
@@ -316,6 +317,62 @@ def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | N
             config = cpu_kernel_config(dtype, threads, vector)
         kernels.append(create_lb_function(lbm_config=lbm_config, lbm_optimisation=lbm_opt, config=config))
     _KERNEL_CACHE[key] = (kernels[0], kernels[1])
+    return _KERNEL_CACHE[key]
+
+
+_GRAY_VARIANT = {"force": "lbmpy", "viscosity": "lbmpy", "streaming": "aa"}
+
+
+def _build_gray_kernel(dtype: str, target_name: str, threads: int, vector: str | None) -> tuple[Any, Any]:
+    """EXPERIMENT"""
+    key = ("gray", dtype, target_name, threads, vector, tuple(sorted(_GRAY_VARIANT.items())))
+    if key in _KERNEL_CACHE:
+        return _KERNEL_CACHE[key]
+    _import_lbmpy()
+    import sympy as sp
+    from lbmpy import (
+        ForceModel,
+        LBMConfig,
+        LBMOptimisation,
+        LBStencil,
+        Method,
+        Stencil,
+        create_lb_collision_rule,
+        create_lb_function,
+    )
+    from lbmpy.advanced_streaming import Timestep
+    from lbmpy.partially_saturated_cells import PSMConfig
+    from pystencils import CreateKernelConfig, Field, Target
+
+    omega_e, omega_o = sp.symbols("omega_e omega_o")
+    force = sp.symbols("F_x F_y F_z")
+    pdfs = Field.create_generic(_PDFS, 3, index_shape=(19,), layout="fzyx", dtype=dtype)
+    frac = Field.create_generic(_FRACTION, 3, layout="fzyx", dtype=dtype)
+    obj = Field.create_generic("object_velocity", 3, index_shape=(3,), layout="fzyx", dtype=dtype)
+    kernels = []
+    stream = _GRAY_VARIANT["streaming"]
+    steps = (Timestep.EVEN, Timestep.ODD) if stream == "aa" else (Timestep.BOTH,)
+    for timestep in steps:
+        psm = PSMConfig(fraction_field=frac, object_velocity_field=obj, solid_collision=1)
+        b = psm.fraction_field_symbol
+        f = force if _GRAY_VARIANT["force"] == "lbmpy" else [fi / (1.0 - b) for fi in force]
+        we = omega_e if _GRAY_VARIANT["viscosity"] == "lbmpy" else omega_e / (1.0 - b)
+        lbm_config = LBMConfig(stencil=LBStencil(Stencil.D3Q19), method=Method.TRT,
+                               relaxation_rates=[we, omega_o], force_model=ForceModel.GUO, force=f,
+                               compressible=False, zero_centered=True, field_name=_PDFS,
+                               streaming_pattern=stream, timestep=timestep, psm_config=psm)
+        lbm_opt = LBMOptimisation(symbolic_field=pdfs, symbolic_temporary_field=pdfs.new_field_with_different_name("pdfs_tmp") if stream == "pull" else None)
+        if target_name == "gpu":
+            config = CreateKernelConfig(target=Target.CUDA, default_dtype=dtype)
+        else:
+            config = cpu_kernel_config(dtype, threads, vector)
+        rule = create_lb_collision_rule(lbm_config=lbm_config, lbm_optimisation=lbm_opt, config=config)
+        subs = {obj.center(i): 0 for i in range(3)}
+        subs[b] = frac.center
+        rule = rule.new_with_substitutions(subs)
+        lbm_config.collision_rule = rule
+        kernels.append(create_lb_function(lbm_config=lbm_config, lbm_optimisation=lbm_opt, config=config))
+    _KERNEL_CACHE[key] = (kernels[0], kernels[-1])
     return _KERNEL_CACHE[key]
 
 

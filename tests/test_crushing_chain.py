@@ -1,0 +1,71 @@
+"""Crushing in the solver chain (real LIGGGHTS): grains break between increments by the octahedral-shear
+criterion from the stress of all their contacts (paper Eqs. 3-5), their fragments are inserted and grown in the
+running DEM, and the chain holds again at the same closure pressure until no grain breaks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from proppant_wf.chain import grains
+from proppant_wf.chain.pack import Pack
+from proppant_wf.workflow import pipeline
+from tests.conftest import small_case
+
+pytestmark = pytest.mark.solver
+
+R = 0.3e-3  # = crushing.R_REF: the strength is the parameter itself
+L = 2.4e-3
+STRENGTH = 100e6
+# one grain alone between the plates: F = p L^2 and sigma_oct = F / (sqrt(2) pi R^2) (Eq. 4 of a uniaxial load)
+ONSET = STRENGTH * math.sqrt(2) * math.pi * R**2 / L**2  # 6.94 MPa
+
+
+def one_grain_case(pressures, **crushing):
+    params = {"strength": f"{STRENGTH / 1e6} MPa", "weibull_modulus": 1000, "min_fragment_radius": "0.1 mm"}
+    return small_case(proppant={"type": "sand", "diameter": "0.6 mm"}, coupling={"enabled": False},
+                      flow={"enabled": False}, closure_pressures=[f"{p / 1e6:.6g} MPa" for p in pressures],
+                      mechanisms={"crushing": params | crushing})
+
+
+def one_grain_pack() -> Pack:
+    return Pack(np.array([[L / 2, L / 2, R]]), np.array([R]), L, L, 2 * R)
+
+
+@pytest.fixture(scope="module")
+def crushed_run(tmp_path_factory):
+    case = one_grain_case([0.97 * ONSET, 1.03 * ONSET])
+    out = tmp_path_factory.mktemp("crush")
+    return case, pipeline.run(case, out, pipeline.Progress(quiet=True), pack=one_grain_pack())
+
+
+def test_the_grain_holds_below_its_strength_and_breaks_above_it(crushed_run):
+    case, result = crushed_run
+    below, above = result.steps
+    assert "round" not in below.name and below.info.get("grains_deleted", 0) == 0
+    with np.load(below.path("dem.npz")) as d:
+        assert d["radius"].size == 1 and bool(d["held"])
+    assert "round" in above.name and above.info["grains_deleted"] >= 1 and above.info["grains_created"] >= 4
+
+
+def test_crushing_conserves_the_grains_volume_and_mass(crushed_run):
+    case, result = crushed_run
+    with np.load(result.steps[-1].path("dem.npz")) as d:
+        radii = d["radius"]
+        assert bool(d["held"])  # quasi-static again after the fragments grew (kinetic energy under the criterion)
+    assert radii.size > 1
+    assert np.sum(radii**3) == pytest.approx(R**3, rel=1e-12)
+    # the comminution limit ended the cascade: nothing left whose R/3 fragment would reach 0.1 mm... and
+    # everything the limit allows has broken (the load stays on the fragments)
+    gs = grains.grain_set(result.steps[-1].path("dem.npz"), case)
+    assert np.all(gs.radius > 0.1e-3)
+
+
+def test_a_rerun_crushes_the_same_grains(crushed_run, tmp_path):
+    case, result = crushed_run
+    again = pipeline.run(case, tmp_path, pipeline.Progress(quiet=True), pack=one_grain_pack())
+    assert [r.name.split("-")[1:] for r in again.steps] == [r.name.split("-")[1:] for r in result.steps]
+    with np.load(result.steps[-1].path("dem.npz")) as a, np.load(again.steps[-1].path("dem.npz")) as b:
+        assert np.array_equal(np.sort(a["radius"]), np.sort(b["radius"]))
