@@ -96,8 +96,9 @@ def test_shipped_cases_are_valid():
 def _pwf(*args, env=None):
     import os
 
+    # the timeout: a refusal is instant, and a case that slipped through must fail the test, not run the chain
     return subprocess.run([sys.executable, "-m", "proppant_wf.cli", *map(str, args)], capture_output=True,
-                          text=True, env=None if env is None else {**os.environ, **env})
+                          text=True, env=None if env is None else {**os.environ, **env}, timeout=120)
 
 
 @pytest.mark.parametrize("flow, field, says", [
@@ -138,7 +139,8 @@ def test_a_flow_section_that_is_not_a_mapping_is_refused(tmp_path):
 
 def test_pwf_run_refuses_a_bad_flow_value_before_anything_runs(tmp_path):
     path = tmp_path / "case.yaml"
-    path.write_text(yaml.safe_dump({"flow": {"voxel": "banana"}}))
+    path.write_text(yaml.safe_dump({"plates": {"length_x": "2.4 mm", "length_y": "2.4 mm"},
+                                    "closure_pressures": ["6.9 MPa"], "flow": {"voxel": "banana"}}))
     out = tmp_path / "run"
     proc = _pwf("run", path, "--out", out)
     assert proc.returncode == 2 and "flow.voxel" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

@@ -34,7 +34,7 @@ def _series(tmp_path, overrides=None, conditions=None, pressures=(13.8, 41.4, 13
     (tmp_path / "d.csv").write_text(f"closure_pressure_MPa,width_um,sigma_width_um\n{rows}\n")
     study = {"name": "s", "base": {"proppant": {"type": "ceramic", "sieve": "20/40"}, "rock": "sandstone_2h",
                                    "plates": {"length_x": "2.4 mm", "length_y": "2.4 mm", "thickness": "5 mm"},
-                                   "mechanisms": {"crushing": {"strength": "80 MPa"}}},
+                                   "mechanisms": {"fines": {"fines_yield": 0.02}}},
              "series": [{"name": "one", "overrides": overrides or {}, "conditions": conditions or {},
                          "data": "d.csv"}]}
     path = tmp_path / "s.yaml"
@@ -44,8 +44,8 @@ def _series(tmp_path, overrides=None, conditions=None, pressures=(13.8, 41.4, 13
 
 def test_which_mechanisms_the_solver_chain_represents():
     reg = mech_mod.registry()
-    assert {n for n, m in reg.items() if mech_mod.in_solver_chain(m)} >= {"embedment", "softening"}
-    for name in ("crushing", "roughness", "fines", "plasticity", "creep"):
+    assert {n for n, m in reg.items() if mech_mod.in_solver_chain(m)} >= {"embedment", "softening", "crushing"}
+    for name in ("roughness", "fines", "plasticity", "creep"):
         assert not mech_mod.in_solver_chain(reg[name]), name
 
 
@@ -78,14 +78,14 @@ def test_the_chain_case_carries_the_model_and_the_measured_pressures(tmp_path):
     assert again.rock.youngs_modulus == pytest.approx(expected, rel=1e-12)
     assert again.closure_pressures == case.closure_pressures
     assert info["applied"] == ["rock_modulus_scale = 0.5", "embedment", "softening"]
-    # the case's own crushing cannot be run by the chain: said so, not run as if it were
-    assert info["not_in_chain"] == [full.not_in_chain_line("crushing")]
-    assert info["not_in_chain"][0].startswith("crushing: not in the solver chain yet — fast model only")
+    # the case's own fines cannot be run by the chain: said so, not run as if they were
+    assert info["not_in_chain"] == [full.not_in_chain_line("fines")]
+    assert info["not_in_chain"][0].startswith("fines: not in the solver chain yet — fast model only")
     assert any(n.startswith("conductivity_scale = 2 not applied") for n in info["notes"])
     # the fast model on the chain's case (embedment only) agrees with the fast model of the full model
-    # without crushing: the transformation is the fast path's softening and rock scale
-    s_nocrush = dataclasses.replace(s, case=dataclasses.replace(s.case, mechanisms={}))
-    a = calibrate.predict_series(s_nocrush, mechs, {"rock_modulus_scale": 0.5})
+    # without fines: the transformation is the fast path's softening and rock scale
+    s_nofines = dataclasses.replace(s, case=dataclasses.replace(s.case, mechanisms={}))
+    a = calibrate.predict_series(s_nofines, mechs, {"rock_modulus_scale": 0.5})
     b = fast.predict(case, s.data.pressure)
     assert np.allclose(a.width, b.width, rtol=1e-12)
 
@@ -170,7 +170,7 @@ class FastChain(full.ChainPredictor):
         return summary, False
 
 
-def test_diagnose_full_confirms_softening_and_says_crushing_is_fast_model_only(six_series, tmp_path, monkeypatch):
+def test_diagnose_full_confirms_softening_and_says_fines_are_fast_model_only(six_series, tmp_path, monkeypatch):
     cases = []
     monkeypatch.setattr(full, "ChainPredictor", type("P", (FastChain,), {"cases": cases}))
     fast_result = diagnose.diagnose(six_series)
@@ -185,15 +185,15 @@ def test_diagnose_full_confirms_softening_and_says_crushing_is_fast_model_only(s
     soaked = [c.rock.youngs_modulus for c in cases[len(six_series.series):] if c.name.endswith("21d")]
     assert soaked and max(soaked) < 0.2 * 20e9  # the 21-day series ran on the softened rock
 
-    crushed = synth.make_study(tmp_path / "crush", "crushing", seed=1)
-    fast_result = diagnose.diagnose(crushed)
-    assert fast_result["verdict"] == "crushing"
+    fined = synth.make_study(tmp_path / "fines", "fines", seed=1)
+    fast_result = diagnose.diagnose(fined)
+    assert fast_result["verdict"] == "fines"
     cases.clear()
-    out = full.diagnose_full(crushed, fast_result, max_runs=1000)
+    out = full.diagnose_full(fined, fast_result, max_runs=1000)
     (cand,) = out["candidates"]
     assert cand["in_solver_chain"] is False and cand["confirmed"] is None and out["confirmed"] is None
-    assert out["message"].startswith("crushing: not in the solver chain yet — fast model only")
-    assert len(cases) == len(crushed.series)  # only the model without it ran: crushing was not run as if
+    assert out["message"].startswith("fines: not in the solver chain yet — fast model only")
+    assert len(cases) == len(fined.series)  # only the model without it ran: fines were not run as if
     assert all(c.mechanisms == {} for c in cases)
 
 

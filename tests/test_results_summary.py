@@ -42,7 +42,7 @@ def _record(root: Path, name: str, info: dict, dem: dict | None = None, rock: di
 def _dem(pressure: float, held: bool = True, contacts: int = 3) -> dict:
     return {"closure_pressure": np.float64(pressure), "held": np.bool_(held),
             "plate_force": np.float64(pressure * 4e-6), "wall_contact_mesh": np.array([0] * contacts + [1] * 2),
-            "steps": np.int64(12000 + int(pressure / 1e5))}
+            "steps": np.int64(12000 + int(pressure / 1e5)), "grain_id": np.arange(1, 6), "radius": np.full(5, 3e-4)}
 
 
 def _rock(scale: float) -> dict:
@@ -156,8 +156,10 @@ def test_the_csv_has_the_bytes_of_the_pre_split_results(tmp_path):
                       (fake_run(tmp_path / "rigid", coupled=False, flow=False, reference=False), RIGID_ROWS)):
         path = run.workspace.root / "results.csv"
         files.write_csv(path, results.summarize(run))
-        assert path.read_text() == "\n".join((HEADER, *rows)) + "\n"
-    assert HEADER == ",".join(results.CSV_COLUMNS)
+        # the columns crushing added since come last: 5 grains, none crushed, no fragments
+        expected = [HEADER + ",grains,crushed_grains,fragment_volume_fraction", *(row + ",5,0,0" for row in rows)]
+        assert path.read_text() == "\n".join(expected) + "\n"
+    assert results.CSV_COLUMNS[:len(HEADER.split(","))] == tuple(HEADER.split(","))
     rigid = results.rows(run)
     assert all(np.isnan(r[k]) for r in rigid for k in ("Rp_top_mm", "kx_um2", "conductivity_mD_ft"))
     assert [r["coupling_iterations"] for r in rigid] == [0, 0] and [r["rock_seconds"] for r in rigid] == [0.0, 0.0]

@@ -63,6 +63,10 @@ COLUMNS: dict[str, tuple[str, str | None, str | None]] = {
     "conductivity_um2_cm": ("conductivity", "um2*cm", "conductivity"),
     "conductivity_mD_ft": ("conductivity", "mD*ft", "conductivity"),
     "flow_backend_difference": ("flow_backend_difference", None, None),
+    # crushing (mechanisms.crushing in the chain): 0 without it
+    "grains": ("grains", None, None),
+    "crushed_grains": ("crushed_grains", None, None),
+    "fragment_volume_fraction": ("fragment_volume_fraction", None, None),
 }
 CSV_COLUMNS = tuple(COLUMNS)
 

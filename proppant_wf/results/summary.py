@@ -64,6 +64,9 @@ class RunSummary:
     porosity: np.ndarray  # 1, of the pack between the faces
     conductivity: np.ndarray  # m^3, k w (paper Eq. 1)
     flow_backend_difference: np.ndarray  # 1, (k_second - k_first) / k_first of two backends; NaN with one
+    grains: np.ndarray  # int, grains in the pack after this pressure (fragments of crushed grains included)
+    crushed_grains: np.ndarray  # int, grains that broke at this pressure (all cascade rounds; fragments too)
+    fragment_volume_fraction: np.ndarray  # 1, of the grain volume in fragments (crushing keeps the volume)
 
     def __len__(self) -> int:
         return int(np.asarray(self.closure_pressure).size)
@@ -86,7 +89,7 @@ class RunSummary:
 
 
 _BLANK: dict[str, object] = {"quasi_static": False, "coupling_converged": False, "top_plate_contacts": 0,
-                             "dem_steps": 0, "coupling_iterations": 0}
+                             "dem_steps": 0, "coupling_iterations": 0, "grains": 0, "crushed_grains": 0}
 
 
 def summarize(result: RunResult) -> RunSummary:
@@ -122,6 +125,11 @@ def _dem_step(result: RunResult, n: int, initial: float, initial_t: float) -> di
             "plate_force": float(d["plate_force"]),
             "top_plate_contacts": int(np.sum(d["wall_contact_mesh"] == 0)),
             "dem_steps": int(d["steps"]),
+            "grains": int(d["radius"].size),
+            "crushed_grains": int(record.info.get("grains_deleted", 0)),
+            # the pack's grains have the ids 1..N; a fragment gets an id above them
+            "fragment_volume_fraction": float(np.sum(d["radius"][d["grain_id"] > result.pack.info["grains"]] ** 3)
+                                              / np.sum(d["radius"] ** 3)),
         }
     rigid = None
     if result.reference:
