@@ -219,7 +219,7 @@ def test_pwf_check_refuses_a_grid_beyond_the_machine_with_estimate_and_limit(tmp
 def test_the_stated_memory_decides(tmp_path):
     path = tmp_path / "default.yaml"
     path.write_text(yaml.safe_dump({"flow": {"backend": "both"}}))
-    est = resources.estimate(case_mod.load(path))
+    est = resources.estimate(case_mod.demand(case_mod.load(path)))
     assert 2**30 < est.openfoam_bytes < 3 * 2**30 and est.lattice_boltzmann_bytes < 2**30
     proc = _pwf("check", path, env={resources.MEMORY_ENV: "3"})
     assert proc.returncode == 0, proc.stderr
@@ -267,7 +267,7 @@ def test_grain_estimate_matches_the_pack_builder():
                  {"proppant": {"type": "sand", "sieve": "40/70"}}):
         case = case_mod.from_dict(data)
         built = pack.grain_count(case, np.random.default_rng(case.dem.seed)).size
-        assert resources.estimate(case).grains == pytest.approx(built, rel=0.03), data
+        assert resources.estimate(case_mod.demand(case)).grains == pytest.approx(built, rel=0.03), data
 
 
 def test_wall_triangles_and_the_rock_solver_are_checked():
@@ -281,7 +281,7 @@ def test_wall_triangles_and_the_rock_solver_are_checked():
     text = str(err.value)
     assert text.startswith("coupling.cells: 200 x 200 x 200 rock cells (24,361,803 dofs) need ~")
     assert "for the rock plate's direct solver (MUMPS LU); this machine has" in text
-    paper = resources.estimate(case_mod.from_dict({}))
+    paper = resources.estimate(case_mod.demand(case_mod.from_dict({})))
     assert paper.rock_cells == (30, 30, 15) and paper.rock_bytes < 1.0 * 2**30  # measured 0.83 GB
 
 
@@ -299,5 +299,6 @@ def test_pwf_check_passes_every_shipped_case():
     assert len(files) >= 10 and CASES / "quick_monolayer.yaml" in files
     for path in files:
         proc = _pwf("check", path)
-        assert proc.returncode == 0 and proc.stderr == "", (path, proc.stderr)
+        assert proc.returncode == 0, (path, proc.stderr)
+        assert all(": note: " in line for line in proc.stderr.splitlines()), proc.stderr  # notes, no refusal
         assert proc.stdout.strip().endswith(f"valid case '{path.stem}'")

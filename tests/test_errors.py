@@ -267,7 +267,7 @@ def test_compare_at_full_fidelity_with_a_failing_solver_exits_1(tmp_path: Path, 
     from proppant_wf.evidence import full, synth
 
     class FailingChain(full.ChainPredictor):
-        def run_case(self, case, out):
+        def run_case(self, case, out, mechanisms=None):
             _failing_flow(tmp_path)
 
     study = synth.make_study(tmp_path / "study", None, seed=0)

@@ -208,15 +208,27 @@ def from_dict(data: dict[str, Any]) -> Case:
         source=source,
     )
     _check_mechanisms(case)
-    refusal = resources.refusal(case)
+    refusal = resources.refusal(demand(case))
     if refusal is not None:
         raise CaseError(refusal)
     return case
 
 
+def demand(case: Case) -> resources.Demand:
+    """What the resource estimates read from the case (:func:`resources.estimate`, :func:`resources.refusal`)."""
+    conc = case.concentration
+    return resources.Demand(
+        length_x=case.plates.length_x, length_y=case.plates.length_y, size_distribution=case.size_distribution,
+        layers=conc.layers, areal_density=conc.areal_density, coverage=conc.coverage,
+        grain_density=case.proppant.density, plate_cells=case.dem.plate_cells,
+        rock_cells=case.coupling.rock_cells(case.plates) if case.coupling.enabled else None,
+        flow_enabled=case.flow.enabled, flow_backends=case.flow.backends, voxel=case.flow.voxel,
+        dtype=case.flow.dtype)
+
+
 def _check_mechanisms(case: Case) -> None:
     """The ``mechanisms:`` section, validated by the plugins that own its parameters (names, units, ranges)."""
-    from proppant_wf import mechanisms  # imported here: the plugins import this package for its units
+    from proppant_wf import mechanisms  # imported here: importing the plugins imports this package (units)
 
     mechanisms.resolve(case)
 

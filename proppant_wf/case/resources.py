@@ -1,6 +1,7 @@
 """Resource sanity before anything runs: what a case will ask of the machine, estimated from the case alone.
 
-:func:`estimate` sizes a case from its plates, grain sizes, concentration, flow voxel and plate mesh:
+:func:`estimate` sizes a case from its plates, grain sizes, concentration, flow voxel and plate mesh (a
+:class:`Demand`, which :func:`proppant_wf.case.from_dict` makes from the validated case):
 
 * the grain count, as the pack builder (``chain/pack.py``) counts it: a full monolayer covers ``coverage`` of
   the face per layer, a mass per area gives mass / grain mass;
@@ -31,13 +32,9 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from proppant_wf.case import units
-
-if TYPE_CHECKING:  # the Case is defined in the package's __init__, which imports this module
-    from proppant_wf.case import Case
-    from proppant_wf.case.materials import SizeDistribution
+from proppant_wf.case.materials import SizeDistribution
 
 #: Grains a case may have: the pack builder removes overlaps in numpy sweeps over every grain pair of a k-d
 #: tree, and LIGGGHTS keeps contact histories per pair; beyond this a run takes days, not hours.
@@ -69,6 +66,25 @@ _DTYPE_BYTES = {"float32": 4, "float64": 8}
 
 
 @dataclass(frozen=True)
+class Demand:
+    """What the estimates read from a validated case (SI): its sizes, counts and solver settings."""
+
+    length_x: float  # m, the plates
+    length_y: float
+    size_distribution: SizeDistribution
+    layers: int | None  # concentration: full monolayers, or None with
+    areal_density: float | None  # kg/m^2
+    coverage: float  # projected-area fraction of a full monolayer
+    grain_density: float  # kg/m^3
+    plate_cells: int  # dem.plate_cells
+    rock_cells: tuple[int, int, int] | None  # each FE rock plate's hexahedra; None: not coupled
+    flow_enabled: bool
+    flow_backends: tuple[str, ...]
+    voxel: float  # m
+    dtype: str  # the LB PDFs' float type
+
+
+@dataclass(frozen=True)
 class Estimate:
     """What a case will need (counts, and bytes of the flow grid)."""
 
@@ -86,31 +102,27 @@ class Estimate:
         return math.prod(self.grid)
 
 
-def estimate(case: Case) -> Estimate:
-    """The case's grain count, wall triangles and flow grid with its memory per backend."""
+def estimate(case: Demand) -> Estimate:
+    """The case's grain count, wall triangles, rock mesh and flow grid, with each solver's memory."""
     dist = case.size_distribution
-    area = case.plates.length_x * case.plates.length_y
-    conc = case.concentration
+    area = case.length_x * case.length_y
     disc = mean_disc_area(dist)
-    face_grains = max(1, round(conc.coverage * area / disc))
-    if conc.areal_density is not None:
-        grains = max(1, round(conc.areal_density * area / (case.proppant.density * dist.mean_grain_volume())))
+    if case.areal_density is not None:
+        grains = max(1, round(case.areal_density * area / (case.grain_density * dist.mean_grain_volume())))
     else:
-        grains = max(1, round((conc.layers or 1) * conc.coverage * area / disc))
-    face_grains = min(face_grains, grains)
-    triangles = 2 * 2 * case.dem.plate_cells**2
-    rock_cells, rock_bytes = None, 0.0
-    if case.coupling.enabled:
+        grains = max(1, round((case.layers or 1) * case.coverage * area / disc))
+    face_grains = min(grains, max(1, round(case.coverage * area / disc)))
+    triangles = 2 * 2 * case.plate_cells**2
+    rock_bytes = 0.0
+    if case.rock_cells is not None:
         triangles = max(triangles, 2 * TRIANGLES_PER_FACE_GRAIN * face_grains)
-        rock_cells = case.coupling.rock_cells(case.plates)
-        rock_bytes = ROCK_LU_BYTES_COEFFICIENT * rock_dofs(rock_cells) ** (4.0 / 3.0)
+        rock_bytes = ROCK_LU_BYTES_COEFFICIENT * rock_dofs(case.rock_cells) ** (4.0 / 3.0)
     height = max(dist.d_max, grains * dist.mean_grain_volume() / (PACKED_SOLID_FRACTION * area))
-    voxel = case.flow.voxel
-    grid = (max(1, round(case.plates.length_x / voxel)), max(1, round(case.plates.length_y / voxel)),
-            math.ceil(height / voxel) + 1)
+    grid = (max(1, round(case.length_x / case.voxel)), max(1, round(case.length_y / case.voxel)),
+            math.ceil(height / case.voxel) + 1)
     cells = math.prod(grid)
-    lb = cells * (LB_DIRECTIONS * _DTYPE_BYTES[case.flow.dtype] + LB_EXTRA_BYTES_PER_CELL)
-    return Estimate(grains, face_grains, triangles, rock_cells, rock_bytes, grid, float(lb),
+    lb = cells * (LB_DIRECTIONS * _DTYPE_BYTES[case.dtype] + LB_EXTRA_BYTES_PER_CELL)
+    return Estimate(grains, face_grains, triangles, case.rock_cells, rock_bytes, grid, float(lb),
                     float(cells * OPENFOAM_BYTES_PER_CELL))
 
 
@@ -160,38 +172,38 @@ def machine_memory() -> tuple[float, str]:
     return float(MEMORY_FALLBACK), f"this machine has {format_bytes(MEMORY_FALLBACK)} (assumed: {MEMINFO} unread)"
 
 
-def refusal(case: Case) -> str | None:
+def refusal(case: Demand) -> str | None:
     """The one line that refuses the case for its resources (field, estimate, limit), or ``None``."""
     est = estimate(case)
     return _count_refusal(case, est) or _memory_refusal(case, est)
 
 
-def _plates(case: Case) -> str:
-    return f"{case.plates.length_x * 1e3:g} mm x {case.plates.length_y * 1e3:g} mm plates"
+def _plates(case: Demand) -> str:
+    return f"{case.length_x * 1e3:g} mm x {case.length_y * 1e3:g} mm plates"
 
 
-def _count_refusal(case: Case, est: Estimate) -> str | None:
+def _count_refusal(case: Demand, est: Estimate) -> str | None:
     """Grain count and wall triangles against their stated limits."""
     if est.grains > MAX_GRAINS:
-        conc, dist = case.concentration, case.size_distribution
-        if conc.areal_density is not None:
+        dist = case.size_distribution
+        if case.areal_density is not None:
             field = "concentration.areal_density"
-            given = units.format_quantity(conc.areal_density, "lb/ft2", "areal_density")
+            given = units.format_quantity(case.areal_density, "lb/ft2", "areal_density")
         else:
-            field, given = "concentration.layers", f"{conc.layers} layer(s)"
+            field, given = "concentration.layers", f"{case.layers} layer(s)"
         return (f"{field}: {given} of {dist.d_min * 1e3:.3g}-{dist.d_max * 1e3:.3g} mm grains on {_plates(case)} "
                 f"is ~{est.grains:,} grains; the limit is {MAX_GRAINS:,} (proppant_wf.case.resources.MAX_GRAINS)")
     if est.wall_triangles > MAX_WALL_TRIANGLES:
-        flat = est.wall_triangles == 4 * case.dem.plate_cells**2
+        flat = est.wall_triangles == 4 * case.plate_cells**2
         field = "dem.plate_cells" if flat else "coupling.enabled"
-        what = f"{case.dem.plate_cells} x {case.dem.plate_cells} cells a plate" if flat else \
+        what = f"{case.plate_cells} x {case.plate_cells} cells a plate" if flat else \
             f"the deformed faces of ~{est.face_grains:,} grains a face on {_plates(case)}"
         return (f"{field}: {what} need ~{est.wall_triangles:,} wall triangles; the limit is "
                 f"{MAX_WALL_TRIANGLES:,} (proppant_wf.case.resources.MAX_WALL_TRIANGLES)")
     return None
 
 
-def _memory_refusal(case: Case, est: Estimate) -> str | None:
+def _memory_refusal(case: Demand, est: Estimate) -> str | None:
     """Each solver's memory (the rock plate's direct solver, each flow backend) against the machine's."""
     needs: list[tuple[str, float, str]] = []
     if est.rock_cells is not None:
@@ -199,12 +211,12 @@ def _memory_refusal(case: Case, est: Estimate) -> str | None:
         needs.append(("coupling.cells", est.rock_bytes,
                       f"{cells} rock cells ({rock_dofs(est.rock_cells):,} dofs) need ~{format_bytes(est.rock_bytes)} "
                       f"for the rock plate's direct solver (MUMPS LU)"))
-    if case.flow.enabled:
-        voxel = units.format_quantity(case.flow.voxel, "mm", "length")
+    if case.flow_enabled:
+        voxel = units.format_quantity(case.voxel, "mm", "length")
         grid = f"{' x '.join(str(n) for n in est.grid)} cells on {_plates(case)}"
-        what = {"lbm": (est.lattice_boltzmann_bytes, f"the {case.flow.dtype} lattice-Boltzmann grid"),
+        what = {"lbm": (est.lattice_boltzmann_bytes, f"the {case.dtype} lattice-Boltzmann grid"),
                 "openfoam": (est.openfoam_bytes, "the OpenFOAM mesh")}
-        for backend in case.flow.backends:
+        for backend in case.flow_backends:
             need, name = what[backend]
             needs.append(("flow.voxel", need, f"{voxel} needs ~{format_bytes(need)} for {name} ({grid})"))
     if not needs:
