@@ -15,7 +15,9 @@ extras="${PWF_EXTRAS:-solvers}"
 say() { printf '[install] %s\n' "$*" >&2; }
 
 # --- system packages --------------------------------------------------------------------------
-apt_packages=(liggghts openmpi-bin openfoam gcc g++ make ${PWF_APT_EXTRA:-})
+# libegl1 + libgl1-mesa-dri: OpenGL without a display (EGL, Mesa's software rasterizer) for the VTK wheel's
+# off-screen 3-D pictures of a run (results/render.py)
+apt_packages=(liggghts openmpi-bin openfoam gcc g++ make libegl1 libegl-mesa0 libgl1-mesa-dri ${PWF_APT_EXTRA:-})
 missing=()
 for p in "${apt_packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -30,12 +30,12 @@ TINY = {
 }
 
 
-def pwf(*args: str, plugins: bool = True) -> subprocess.CompletedProcess:
+def pwf(*args: str, plugins: bool = True, cwd: Path = ROOT) -> subprocess.CompletedProcess:
     env = dict(os.environ)
     if plugins:
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PLUGINS), env.get("PYTHONPATH")) if p)
     return subprocess.run([sys.executable, "-m", "proppant_wf.cli", *args], capture_output=True, text=True, env=env,
-                          cwd=ROOT)
+                          cwd=cwd)
 
 
 def write_case(folder: Path, name: str, **sections) -> Path:
@@ -70,7 +70,8 @@ def test_in_solver_chain_follows_the_declared_hooks():
     reg = mech_mod.registry()
     assert mech_mod.in_solver_chain(reg["embedment"]) and reg["embedment"].chain_hooks == (hooks.INTRINSIC,)
     assert mech_mod.in_solver_chain(reg["softening"]) and hooks.MATERIAL in reg["softening"].chain_hooks
-    for name in ("crushing", "roughness", "fines", "plasticity", "creep"):
+    assert reg["crushing"].chain_hooks == (hooks.BETWEEN_INCREMENTS,)
+    for name in ("roughness", "fines", "plasticity", "creep"):
         assert not mech_mod.in_solver_chain(reg[name]), name
 
 
@@ -121,16 +122,27 @@ def test_plate_faces_with_coupled_fe_plates_are_refused(tmp_path):
 @pytest.fixture(scope="module")
 def baseline(tmp_path_factory):
     root = tmp_path_factory.mktemp("hooks")
-    proc = pwf("run", str(write_case(root, "base")), "--out", str(root / "out"))
+    write_case(root, "base")
+    proc = pwf("run", "base.yaml", cwd=root)  # the default --out: runs/base, relative to the working folder
     assert proc.returncode == 0, proc.stderr
-    return root, table(root / "out")
+    return root, table(root / "runs" / "base")
 
 
 def run_with(baseline, name: str, mechanisms: dict, *extra: str) -> tuple[dict[str, np.ndarray], str, Path]:
     root, _ = baseline
-    proc = pwf("run", str(write_case(root, name, mechanisms=mechanisms)), "--out", str(root / "out"), *extra)
+    out = root / "runs" / "base"  # the baseline's run directory: its stages are the cache
+    proc = pwf("run", str(write_case(root, name, mechanisms=mechanisms)), "--out", str(out), *extra)
     assert proc.returncode == 0, proc.stderr
-    return table(root / "out"), proc.stderr, root / "out"
+    return table(out), proc.stderr, out
+
+
+@pytest.mark.solver
+def test_the_lb_warm_starts_with_the_default_relative_run_directory(baseline):
+    """The previous pressure's field is found from a run directory given relative to the working folder."""
+    root, _ = baseline
+    (second,) = (root / "runs" / "base" / "stages").glob("flow-p2-*")
+    directions = json.loads((second / "lbm" / "flow_output.json").read_text())["directions"]
+    assert directions and all(d["warm_start"] for d in directions.values())
 
 
 @pytest.mark.solver

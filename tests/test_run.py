@@ -63,14 +63,25 @@ def test_run_writes_the_result_files(first_run):
     assert "dem 4/4 41.4 MPa (6005 psi)" in proc.stderr
 
 
-def test_vtk_files_open_in_meshio(first_run):
-    _, out, _ = first_run
-    grains = meshio.read(out / "vtk" / "grains_p4.vtk")
+def test_vtk_series_and_pictures_of_a_coupled_run(first_run):
+    import pyvista as pv
+
+    _, out, proc = first_run
+    grains = pv.read(out / "vtk" / "grains_p4.vtp")
     with h5py.File(out / "results.h5") as h5:
         radius = h5["dem/p4/radius"][()]
-    assert np.allclose(np.ravel(grains.point_data["radius"]), radius)
-    plates = meshio.read(out / "vtk" / "plates_p4.vtk")
-    assert plates.cells[0].type == "hexahedron" and len(plates.cells[0].data) == 2
+        mises = max(h5["summary/max_von_mises_top_MPa"][3], h5["summary/max_von_mises_bottom_MPa"][3]) * 1e6
+    assert np.array_equal(grains["radius"], radius) and {"stress_oct", "fragment", "contact_force"} <= set(
+        grains.point_data)
+    plates = meshio.read(out / "vtk" / "plates_p4.vtu")  # the deformed FE plates
+    assert plates.cells[0].type == "hexahedron" and len(plates.cells[0].data) > 2
+    assert plates.point_data["displacement"].shape == (len(plates.points), 3)
+    assert plates.point_data["von_mises"].max() == pytest.approx(mises, rel=1e-9)
+    series = pv.PVDReader(str(out / "vtk" / "run.pvd"))
+    assert series.time_values == pytest.approx([0.1, 6.9, 13.8, 27.6, 41.4])
+    assert all((out / "renders" / f"pack_p{i}.png").stat().st_size > 10_000 for i in range(1, 5))
+    assert all((out / "maps" / f"flow_p{i}.png").exists() for i in range(1, 5))
+    assert "renderings skipped" not in proc.stderr
 
 
 def test_rerun_recomputes_nothing_and_changes_nothing(first_run):

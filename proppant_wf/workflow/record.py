@@ -8,9 +8,13 @@ can read it without importing the pipeline that writes them.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from proppant_wf.case import Case
 from proppant_wf.workflow.workspace import StageRecord, Workspace
+
+if TYPE_CHECKING:
+    from proppant_wf.results.summary import RunSummary
 
 
 @dataclass
@@ -32,6 +36,13 @@ class RunResult:
     def coupled(self) -> bool:
         """Whether the closure steps ran the DEM coupled to the FE rock plates."""
         return self.case.coupling.enabled
+
+    @property
+    def summary(self) -> RunSummary:
+        """The SI summary of the run, one entry per closure pressure (read from the stages' files each time)."""
+        from proppant_wf.results.summary import summarize  # the results import this module
+
+        return summarize(self)
 
     @property
     def records(self) -> list[StageRecord]:
