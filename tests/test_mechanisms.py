@@ -105,7 +105,8 @@ def test_crushing_replaces_a_grain_by_four_fragments_of_equal_volume():
     assert np.all(np.linalg.norm(centres - grains.position[0], axis=1) + unscaled <= r * (1 + 1e-12))
     gap = np.linalg.norm(centres[:, None] - centres[None], axis=2) - (unscaled[:, None] + unscaled[None])
     assert gap[np.triu_indices(4, 1)].min() >= -1e-12 * r
-    assert np.allclose(centres[:, 2], r) and np.allclose(np.linalg.norm(centres[:2] - grains.position[0], axis=1), r / 2)
+    assert np.allclose(centres[:, 2], r)
+    assert np.allclose(np.linalg.norm(centres[:2] - grains.position[0], axis=1), r / 2)
     assert crushing.characteristic_stress(1.0, 1.0) == pytest.approx(np.sqrt(2) / (2 * np.pi))
     # the comminution limit: a grain whose R/3 fragment would be below it does not crush
     tiny = dataclasses.replace(grains, radius=np.full(2, 0.1e-3))

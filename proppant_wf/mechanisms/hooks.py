@@ -74,8 +74,10 @@ class PlateFaces:
 class PoreSpaceField:
     """The voxelized fracture before the flow solve: the solid fraction of each voxel (1 solid, 0 fluid).
 
-    The flow backends take solid or fluid voxels; a fraction strictly between 0 and 1 needs a gray
-    (partially saturated) lattice-Boltzmann model, which the chain refuses until it has one.
+    A fraction strictly between 0 and 1 makes the voxel gray: sub-voxel porous material (fines) that both
+    flow backends solve as a Brinkman medium (lbmpy's partially saturated cells; a Darcy sink in OpenFOAM).
+    Its fraction B stands for a permeability k_s of the voxel's material:
+    ``proppant_wf.chain.flow.gray.fraction_for(k_s, voxel)`` gives B for k_s (m^2), ``permeability_for`` back.
     """
 
     solid_fraction: np.ndarray  # (nx, ny, nz) float in [0, 1]

@@ -38,8 +38,8 @@ from proppant_wf import mechanisms as mech_mod
 from proppant_wf.chain.pack import LOOSE_FRACTION
 from proppant_wf.models.prediction import Prediction
 from proppant_wf.physics import hertz
+from proppant_wf.physics.porous import KOZENY_CARMAN  # one constant for both fidelities
 
-KOZENY_CARMAN = 180.0  # Carman's constant: Kozeny constant 5 x 36 for spheres (Carman 1937)
 JAMMED_COVERAGE = 0.82  # projected-area fraction at which random discs jam (wall layer of a multilayer)
 # multilayer packs (docs/fast_model.md, "Multilayers"): the DEM stage builds them as a loose slab of solid
 # fraction pack.LOOSE_FRACTION; measured in the DEM stage (20/40 ceramic, 4 x 4 and 10 x 10 mm):

@@ -21,9 +21,14 @@ Physics and conventions (paper "LB Method", Eqs. 6-7):
   opposite directions). With Guo forcing their first moment exceeds the physical velocity by ``F/2``
   (lbmpy's own getter adds another ``F/2``): the velocity used here is ``j - F/2``.
 
+* Gray voxels (sub-voxel fines, optional ``solid_fraction.npy``): lbmpy's partially saturated cells with
+  the viscosity and drive corrected so that they solve the Brinkman equation (:mod:`gray`,
+  :func:`_build_gray_kernel`); without partial voxels the plain kernels run, bit for bit as before.
+
 File contract of ``python -m proppant_wf.chain.flow.lbm STAGE_DIR``:
 
-* reads ``STAGE_DIR/mask.npy`` (bool ``(nx, ny, nz)``, ``True`` = solid) and ``STAGE_DIR/flow_input.json``
+* reads ``STAGE_DIR/mask.npy`` (bool ``(nx, ny, nz)``, ``True`` = solid), the optional
+  ``STAGE_DIR/solid_fraction.npy`` (:func:`gray.load_fraction`) and ``STAGE_DIR/flow_input.json``
   (``voxel`` m, ``directions``, ``tau``, ``tolerance``, ``check_interval``, ``max_steps``, ``dtype``,
   ``viscosity`` Pa s, optional ``warm_start``; see :func:`read_flow_input`);
 * writes ``STAGE_DIR/flow_output.json`` and ``STAGE_DIR/velocity_<dir>.npz`` atomically, logs to
@@ -52,6 +57,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from proppant_wf.chain.flow import gray  # noqa: E402
 from proppant_wf.chain.flow.backend import (
     DIRECTIONS,
     OUTPUT_FILE,
@@ -101,10 +107,10 @@ _FRACTION = "fraction"
 class FlowSettings:
     """Numerical settings of one permeability computation (lattice units unless stated)."""
 
-    tau: float = 1.5
+    tau: float = gray.DEFAULT_TAU
     """Relaxation time of the even (viscous) moments; ``nu = (tau - 1/2) / 3``. 1.5 converges ~2x faster
     than 1.0 and gives the same TRT permeability."""
-    magic: float = 3.0 / 16.0
+    magic: float = gray.DEFAULT_MAGIC
     """TRT magic parameter ``Lambda = (tau_e - 1/2)(tau_o - 1/2)``; a fixed Lambda makes k independent of
     tau. With 3/16 (default) plane Poiseuille gives ``k = h^2/12 (1 + 1/(2 h^2))``; 1/8 makes it exact with
     this (Guo) forcing but lowers sphere-array k by ~1.5 % at 20 voxels per diameter."""
@@ -320,12 +326,47 @@ def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | N
     return _KERNEL_CACHE[key]
 
 
-_GRAY_VARIANT = {"force": "lbmpy", "viscosity": "lbmpy", "streaming": "aa"}
+# lbmpy's Guo force model names its own subexpressions F_x, F_y, F_z: with PSM (which rescales the force)
+# symbols of that name would be defined by themselves, a cycle; the gray kernels take the drive as these.
+_GRAY_FORCE = ("drive_x", "drive_y", "drive_z")
 
 
-def _build_gray_kernel(dtype: str, target_name: str, threads: int, vector: str | None) -> tuple[Any, Any]:
-    """EXPERIMENT"""
-    key = ("gray", dtype, target_name, threads, vector, tuple(sorted(_GRAY_VARIANT.items())))
+def _kernel_config(dtype: str, target_name: str, threads: int, vector: str | None) -> Any:
+    """pystencils configuration of the LB kernels: CUDA on the GPU, else :func:`cpu_kernel_config`."""
+    from pystencils import CreateKernelConfig, Target
+
+    if target_name == "gpu":
+        return CreateKernelConfig(target=Target.CUDA, default_dtype=dtype)
+    return cpu_kernel_config(dtype, threads, vector)
+
+
+def _build_gray_kernel(dtype: str, target_name: str, threads: int, vector: str | None,
+                       streaming: str = "aa") -> tuple[Any, Any]:
+    """The kernels of :func:`_build_lb_kernel` with lbmpy's partially saturated cells (PSM) on a second
+    field, the fraction ``B`` per cell (0 in clear fluid and in solids; :mod:`gray`): ``(even, odd)`` AA
+    kernels, or with ``streaming="pull"`` the two-array pull kernel (source ``pdfs``, destination
+    ``pdfs_tmp``) twice, the reference the AA kernels were checked against (tests/test_gray_flow.py).
+
+    ``PSMConfig(fraction_field, object_velocity_field, solid_collision=1)``: Noble & Torczynski's solid
+    collision ``B [(f_-i - f_-i^eq(rho, u)) - (f_i - f_i^eq(rho, u_s))]`` is added to the fluid collision,
+    whose relaxation rates and body force lbmpy scale by ``1 - B`` (its Guo term keeps the unscaled odd rate).
+    Two inputs undo what would make the cell solve another problem than the Brinkman equation
+    ``0 = G - grad p + mu lap u - (mu / k_s) u`` that OpenFOAM solves (docs/flow.md, "Gray voxels"):
+
+    * the even rate is ``omega_e / (1 - B)``, so that the stress relaxes at ``omega_e``: the fluid viscosity
+      in gray cells too (with lbmpy's ``(1 - B) omega_e`` it grows like ``1/(1 - B)``, and a 4-voxel plug of
+      dense fines between two grains carried 2 % of its Darcy flux);
+    * the drive is ``F (1 - B/2) / ((1 - B)(1 + B (1 - omega_o)/2))``, so that the collision adds
+      ``F (1 - B/2) - B j`` (``j`` the pre-collision momentum): with ``u = (j + j*)/2`` that is
+      ``(F - (B / (1 - B/2)) u) / (1 - B/2)``, the full drive against a Darcy drag, ``k_s = nu (1 - B/2)/B``.
+      lbmpy's own ``(1 - B)``-scaled force would leave the gray cells part of the pressure gradient that
+      drives the flow through them: 15 times the Darcy flux through a slab of k_s = 0.01 voxel^2 in series.
+
+    The object velocity ``u_s`` is zero: its field accesses are replaced by 0 before code generation, so no
+    velocity field is allocated or read. The bare PSM symbol ``B`` is replaced by the fraction field (lbmpy
+    leaves it unbound in some paths); the field is not named ``B``, which would clash with that symbol.
+    """
+    key = ("gray", streaming, dtype, target_name, threads, vector)
     if key in _KERNEL_CACHE:
         return _KERNEL_CACHE[key]
     _import_lbmpy()
@@ -342,35 +383,28 @@ def _build_gray_kernel(dtype: str, target_name: str, threads: int, vector: str |
     )
     from lbmpy.advanced_streaming import Timestep
     from lbmpy.partially_saturated_cells import PSMConfig
-    from pystencils import CreateKernelConfig, Field, Target
+    from pystencils import Field
 
     omega_e, omega_o = sp.symbols("omega_e omega_o")
-    force = sp.symbols("F_x F_y F_z")
     pdfs = Field.create_generic(_PDFS, 3, index_shape=(19,), layout="fzyx", dtype=dtype)
-    frac = Field.create_generic(_FRACTION, 3, layout="fzyx", dtype=dtype)
-    obj = Field.create_generic("object_velocity", 3, index_shape=(3,), layout="fzyx", dtype=dtype)
+    fraction = Field.create_generic(_FRACTION, 3, layout="fzyx", dtype=dtype)
+    obstacle = Field.create_generic("object_velocity", 3, index_shape=(3,), layout="fzyx", dtype=dtype)
+    pull = streaming == "pull"
     kernels = []
-    stream = _GRAY_VARIANT["streaming"]
-    steps = (Timestep.EVEN, Timestep.ODD) if stream == "aa" else (Timestep.BOTH,)
-    for timestep in steps:
-        psm = PSMConfig(fraction_field=frac, object_velocity_field=obj, solid_collision=1)
+    for timestep in (Timestep.BOTH,) if pull else (Timestep.EVEN, Timestep.ODD):
+        psm = PSMConfig(fraction_field=fraction, object_velocity_field=obstacle, solid_collision=1)
         b = psm.fraction_field_symbol
-        f = force if _GRAY_VARIANT["force"] == "lbmpy" else [fi / (1.0 - b) for fi in force]
-        we = omega_e if _GRAY_VARIANT["viscosity"] == "lbmpy" else omega_e / (1.0 - b)
+        drive = [f * (1 - b / 2) / ((1 - b) * (1 + b * (1 - omega_o) / 2)) for f in sp.symbols(_GRAY_FORCE)]
         lbm_config = LBMConfig(stencil=LBStencil(Stencil.D3Q19), method=Method.TRT,
-                               relaxation_rates=[we, omega_o], force_model=ForceModel.GUO, force=f,
-                               compressible=False, zero_centered=True, field_name=_PDFS,
-                               streaming_pattern=stream, timestep=timestep, psm_config=psm)
-        lbm_opt = LBMOptimisation(symbolic_field=pdfs, symbolic_temporary_field=pdfs.new_field_with_different_name("pdfs_tmp") if stream == "pull" else None)
-        if target_name == "gpu":
-            config = CreateKernelConfig(target=Target.CUDA, default_dtype=dtype)
-        else:
-            config = cpu_kernel_config(dtype, threads, vector)
+                               relaxation_rates=[omega_e / (1 - b), omega_o], force_model=ForceModel.GUO,
+                               force=drive, compressible=False, zero_centered=True, field_name=_PDFS,
+                               streaming_pattern=streaming, timestep=timestep, psm_config=psm)
+        lbm_opt = LBMOptimisation(symbolic_field=pdfs, symbolic_temporary_field=(
+            pdfs.new_field_with_different_name(_PDFS + "_tmp") if pull else None))
+        config = _kernel_config(dtype, target_name, threads, vector)
         rule = create_lb_collision_rule(lbm_config=lbm_config, lbm_optimisation=lbm_opt, config=config)
-        subs = {obj.center(i): 0 for i in range(3)}
-        subs[b] = frac.center
-        rule = rule.new_with_substitutions(subs)
-        lbm_config.collision_rule = rule
+        subs = {**{obstacle.center(i): 0 for i in range(3)}, b: fraction.center}
+        lbm_config.collision_rule = rule.new_with_substitutions(subs)
         kernels.append(create_lb_function(lbm_config=lbm_config, lbm_optimisation=lbm_opt, config=config))
     _KERNEL_CACHE[key] = (kernels[0], kernels[-1])
     return _KERNEL_CACHE[key]
@@ -398,12 +432,16 @@ class LBMFlowSolver:
     """One geometry on one lattice; :meth:`run` computes the permeability along a direction.
 
     Building the solver allocates the PDFs, compiles (or loads) the kernels and sets up the bounce-back
-    index lists once, so both directions of a stage share them.
+    index lists once, so both directions of a stage share them. ``fraction`` (optional, :mod:`gray`): the
+    solid fraction per voxel; ``B = 1`` voxels are solid, partial ones partially saturated cells.
     """
 
-    def __init__(self, mask: np.ndarray, voxel: float, settings: FlowSettings | None = None) -> None:
+    def __init__(self, mask: np.ndarray, voxel: float, settings: FlowSettings | None = None,
+                 fraction: np.ndarray | None = None) -> None:
         t0 = time.perf_counter()
         self.settings = settings = settings or FlowSettings()
+        # gray (partially saturated) cells: B in (0, 1) per cell, 0 elsewhere; B = 1 is a bounce-back solid
+        mask, self.fraction = gray.split(mask, fraction)
         geometry = pore_geometry(mask, voxel, settings.z_boundary)
         self.mask, self.voxel, self.shape = geometry.mask, geometry.voxel, geometry.shape
         self.n_cells, self.n_fluid, self.porosity = geometry.n_cells, geometry.n_fluid, geometry.porosity
@@ -418,8 +456,6 @@ class LBMFlowSolver:
 
         _import_lbmpy()
         import pystencils as ps
-        from lbmpy.boundaries import NoSlip
-        from lbmpy.boundaries.boundaryhandling import LatticeBoltzmannBoundaryHandling
 
         self._ps_target = ps.Target.CUDA if use_gpu else ps.Target.CPU
         if use_gpu:
@@ -433,7 +469,10 @@ class LBMFlowSolver:
             warnings.simplefilter("ignore", FutureWarning)
             warnings.simplefilter("ignore", UserWarning)
             warnings.simplefilter("ignore", DeprecationWarning)
-            self.kernels = _build_lb_kernel(settings.dtype, self.target_name, self.threads, self.vector)
+            if self.fraction is None:
+                self.kernels = _build_lb_kernel(settings.dtype, self.target_name, self.threads, self.vector)
+            else:
+                self.kernels = _build_gray_kernel(settings.dtype, self.target_name, self.threads, self.vector)
             self.method = self.kernels[0].method
             periodic_z = settings.z_boundary == "periodic"
             dh = ps.create_data_handling(self.shape, periodicity=(True, True, periodic_z),
@@ -443,31 +482,9 @@ class LBMFlowSolver:
             dh.add_array(_PDFS, values_per_cell=q, dtype=settings.dtype, layout="fzyx", alignment=align,
                          cpu=True, gpu=use_gpu)
             self.dh = dh
-            # A boundary handler of our own with OpenMP on: LatticeBoltzmannStep never threads it. For AA it
-            # holds an even and an odd kernel per boundary (which slots the bounce-back reads and writes).
-            self.boundary = LatticeBoltzmannBoundaryHandling(
-                self.method, dh, _PDFS, name="noslip", streaming_pattern="aa", target=self._ps_target,
-                openmp=(self.threads if self.threads > 1 else False), default_dtype=settings.dtype)
-            # Flags for the whole array including ghost layers: solids wrap around periodically in x, y
-            # (and z when periodic); with plates the z ghost layers are solid.
-            z_pad = "wrap" if periodic_z else "constant"
-            padded = np.pad(self.mask, ((1, 1), (1, 1), (0, 0)), mode="wrap")
-            padded = np.pad(padded, ((0, 0), (0, 0), (1, 1)), mode=z_pad,
-                            **({} if periodic_z else {"constant_values": True}))
-
-            def solid_at(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
-                # the one block spans the whole array, ghost layers included: the padded mask as it is
-                if np.broadcast_shapes(x.shape, y.shape, z.shape) == padded.shape and \
-                        x.flat[0] == y.flat[0] == z.flat[0] == -0.5:
-                    return padded
-                # midpoints of cell i are i + 0.5 (ghost cell -1 at -0.5): padded index = floor(x + 0.5)
-                ix = np.floor(x + 0.5).astype(np.intp)
-                iy = np.floor(y + 0.5).astype(np.intp)
-                iz = np.floor(z + 0.5).astype(np.intp)
-                return padded[ix, iy, iz]
-
-            self.boundary.set_boundary(NoSlip(), mask_callback=solid_at)
-            self.boundary.prepare()
+            if self.fraction is not None:
+                self._set_up_fraction(align)
+            self._set_up_walls(periodic_z)
         self.stencil = np.array(self.method.stencil, dtype=np.int64)
         # slot of direction i's post-collision PDF in a cell after an even AA step: that of -c_i
         self._slot = [self.method.stencil.inverse_index(tuple(int(v) for v in c)) for c in self.stencil]
@@ -475,10 +492,57 @@ class LBMFlowSolver:
 
         self._syncs = {t: self._periodic_sync(t) for t in (Timestep.EVEN, Timestep.ODD)}
         self._solid_dev = self.xp.asarray(self.mask)
+        self._force_names = ("F_x", "F_y", "F_z") if self.fraction is None else _GRAY_FORCE
         self.setup_s = time.perf_counter() - t0
         log.info("LB setup %s on %s: %d threads, vector %s, dtype %s, porosity %.4f, d_h %.2f voxels, %.1f s",
                  self.shape, self.target_name, self.threads, self.vector, settings.dtype, self.porosity,
                  self.d_h, self.setup_s)
+        if self.fraction is not None:
+            partial = self.fraction[self.fraction > 0]
+            log.info("gray cells: %d voxels, B %.4g to %.4g: lbmpy partially saturated cells (solid collision 1) "
+                     "in the AA kernels", partial.size, partial.min(), partial.max())
+
+    def _set_up_walls(self, periodic_z: bool) -> None:
+        """Halfway bounce-back on every solid voxel (and the z plates), with a boundary handler of our own."""
+        from lbmpy.boundaries import NoSlip
+        from lbmpy.boundaries.boundaryhandling import LatticeBoltzmannBoundaryHandling
+
+        # A boundary handler of our own with OpenMP on: LatticeBoltzmannStep never threads it. For AA it
+        # holds an even and an odd kernel per boundary (which slots the bounce-back reads and writes).
+        self.boundary = LatticeBoltzmannBoundaryHandling(
+            self.method, self.dh, _PDFS, name="noslip", streaming_pattern="aa", target=self._ps_target,
+            openmp=(self.threads if self.threads > 1 else False), default_dtype=self.settings.dtype)
+        # Flags for the whole array including ghost layers: solids wrap around periodically in x, y
+        # (and z when periodic); with plates the z ghost layers are solid.
+        z_pad = "wrap" if periodic_z else "constant"
+        padded = np.pad(self.mask, ((1, 1), (1, 1), (0, 0)), mode="wrap")
+        padded = np.pad(padded, ((0, 0), (0, 0), (1, 1)), mode=z_pad,
+                        **({} if periodic_z else {"constant_values": True}))
+
+        def solid_at(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+            # the one block spans the whole array, ghost layers included: the padded mask as it is
+            if np.broadcast_shapes(x.shape, y.shape, z.shape) == padded.shape and \
+                    x.flat[0] == y.flat[0] == z.flat[0] == -0.5:
+                return padded
+            # midpoints of cell i are i + 0.5 (ghost cell -1 at -0.5): padded index = floor(x + 0.5)
+            ix = np.floor(x + 0.5).astype(np.intp)
+            iy = np.floor(y + 0.5).astype(np.intp)
+            iz = np.floor(z + 0.5).astype(np.intp)
+            return padded[ix, iy, iz]
+
+        self.boundary.set_boundary(NoSlip(), mask_callback=solid_at)
+        self.boundary.prepare()
+
+    def _set_up_fraction(self, align: int | bool) -> None:
+        """The PSM fraction field B (one value per cell, its ghost layers periodic like the PDFs')."""
+        assert self.fraction is not None
+        self.dh.add_array(_FRACTION, values_per_cell=1, dtype=self.settings.dtype, layout="fzyx",
+                          alignment=align, cpu=True, gpu=self.target_name == "gpu")
+        arr = self.dh.cpu_arrays[_FRACTION]
+        arr[...] = np.pad(self.fraction, 1, mode="wrap").reshape(arr.shape)
+        if self.target_name == "gpu":
+            self.dh.to_gpu(_FRACTION)
+        self._fraction_dev = self.xp.asarray(self.fraction)
 
     def _periodic_sync(self, timestep: Any) -> Any:
         """Periodic ghost-layer copy after an AA step of parity ``timestep`` (lbmpy's communication slices).
@@ -532,20 +596,44 @@ class LBMFlowSolver:
                 j -= f[..., self._slot[i]]
         return j
 
-    def _mean_velocity(self, component: int, force: float) -> float:
-        """Whole-grid mean of the physical velocity (``j - F/2`` in fluid, 0 in solid)."""
+    def _velocity(self, component: int, force: float) -> Any:
+        """The physical velocity along one axis in every inner cell (float64), zero in solids: the mean of
+        the momentum before and after the collision, ``(j + j*)/2``. In clear fluid the collision adds the
+        force, ``j* = j + F``, so ``u = j* - F/2``. In a gray cell lbmpy's PSM collision adds
+        ``a F - B j`` with ``a = 1 - B/2`` (:func:`gray.force_factor`), so ``j = (j* - a F)/(1 - B)``."""
         j = self._momentum(component)
-        j -= 0.5 * force
+        if self.fraction is None or not force:
+            j -= 0.5 * force
+        else:
+            b = self._fraction_dev
+            pre = j - force * gray.force_factor(b)
+            pre /= 1.0 - b
+            j += pre
+            j *= 0.5
         j[self._solid_dev] = 0.0
-        return float(j.sum()) / self.n_cells
+        return j
+
+    def _gray_stored_momentum(self, u: Any, force: float) -> Any:
+        """The post-collision momentum ``j*`` that a steady state of velocity ``u`` (one axis, zero in solids)
+        leaves in the cells of a gray run: ``u = (j + j*)/2`` with ``j* = (1 - B) j + a F``
+        (:meth:`_velocity`) gives ``j* = (2 (1 - B) u + a F)/(2 - B)`` (``u + F/2`` where B = 0)."""
+        b = self._fraction_dev
+        j = 2.0 * (1.0 - b) * u
+        if force:
+            j += force * gray.force_factor(b)
+        j /= 2.0 - b
+        j[self._solid_dev] = 0.0
+        return j
+
+    def _mean_velocity(self, component: int, force: float) -> float:
+        """Whole-grid mean of the physical velocity (:meth:`_velocity`; 0 in solid)."""
+        return float(self._velocity(component, force).sum()) / self.n_cells
 
     def velocity_field(self, force: Sequence[float]) -> np.ndarray:
         """Physical velocity ``(nx, ny, nz, 3)`` float32 in lattice units, zero in solids."""
         out = np.zeros(self.shape + (3,), dtype=np.float32)
         for d in range(3):
-            j = self._momentum(d)
-            j -= 0.5 * force[d]
-            j[self._solid_dev] = 0.0
+            j = self._velocity(d, force[d])
             out[..., d] = j.get() if hasattr(j, "get") else j
         return out
 
@@ -587,7 +675,10 @@ class LBMFlowSolver:
                 raise ValueError(f"initial density has shape {drho.shape}, expected {self.shape}")
             drho[self._solid_dev] = 0.0
         f = self._inner(arr)
-        j = [u[..., d] + 0.5 * force[d] * fl if force[d] else u[..., d] for d in range(3)]
+        if self.fraction is None:
+            j = [u[..., d] + 0.5 * force[d] * fl if force[d] else u[..., d] for d in range(3)]
+        else:
+            j = [self._gray_stored_momentum(u[..., d], force[d]) for d in range(3)]
         for i, term in enumerate(self._equilibrium_terms()):
             f[..., self._slot[i]] = term(drho, *j)
         del j
@@ -722,7 +813,7 @@ class LBMFlowSolver:
         axis, force, fvec = self._body_force(direction)
         s = self.settings
         params = {"omega_e": s.omega_even, "omega_o": s.omega_odd,
-                  "F_x": fvec[0], "F_y": fvec[1], "F_z": fvec[2]}
+                  **dict(zip(self._force_names, fvec, strict=True))}
         self.set_equilibrium(initial_velocity, fvec, initial_density)
         calls = self._build_calls(params)
         pin_steps, t_pin = self._warm_start_pin(calls, initial_velocity, axis, force)
@@ -761,7 +852,11 @@ class LBMFlowSolver:
         if initial_velocity is not None and s.pin_steps > 0:
             target = self.xp.asarray(initial_velocity, dtype=np.float64).copy()
             target[self._solid_dev] = 0.0
-            target[..., axis] += 0.5 * force * (~self._solid_dev)
+            if self.fraction is None:
+                target[..., axis] += 0.5 * force * (~self._solid_dev)
+            else:
+                for d in range(3):
+                    target[..., d] = self._gray_stored_momentum(target[..., d], force if d == axis else 0.0)
             pairs = (s.pin_steps + 1) // 2
             self._pin_velocity(calls, target, pairs)
             steps = 2 * pairs
@@ -852,7 +947,7 @@ class LBMFlowSolver:
 def permeability(mask: np.ndarray, voxel: float, direction: str = "x", *,
                  initial_velocity: np.ndarray | None = None, initial_density: np.ndarray | None = None,
                  keep_velocity: bool = True, settings: FlowSettings | None = None,
-                 **options: Any) -> PermeabilityResult:
+                 fraction: np.ndarray | None = None, **options: Any) -> PermeabilityResult:
     """Permeability (m^2) of a voxel mask along one direction, computed in-process.
 
     Args:
@@ -863,12 +958,14 @@ def permeability(mask: np.ndarray, voxel: float, direction: str = "x", *,
         initial_density: optional warm-start ``rho - 1`` that goes with ``initial_velocity``.
         keep_velocity: keep the converged velocity on the result (for a later warm start).
         settings: a :class:`FlowSettings`; or give its fields as keyword ``options`` (``tau=1.5``, ...).
+        fraction: optional gray fractions ``B`` ``(nx, ny, nz)`` in [0, 1] (:mod:`gray`): partial voxels are
+            partially saturated cells, ``B = 1`` voxels are solid.
     """
     if settings is None:
         settings = FlowSettings(**options)
     elif options:
         raise TypeError("give either settings or keyword options, not both")
-    solver = LBMFlowSolver(mask, voxel, settings)
+    solver = LBMFlowSolver(mask, voxel, settings, fraction=fraction)
     return solver.run(direction, initial_velocity=initial_velocity, keep_velocity=keep_velocity,
                       initial_density=initial_density)
 
@@ -1022,10 +1119,11 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
     (stage_dir / OUTPUT_FILE).unlink(missing_ok=True)  # a failed rerun must not leave a stale result
     cfg = read_flow_input(stage_dir)
     mask = load_mask(stage_dir)
+    fraction = gray.load_fraction(stage_dir, mask)
     settings: FlowSettings = cfg["settings"]
     voxel = float(cfg["voxel"])
     t0 = time.perf_counter()
-    solver = LBMFlowSolver(mask, voxel, settings)
+    solver = LBMFlowSolver(mask, voxel, settings, fraction=fraction)
     results: dict[str, PermeabilityResult] = {}
     files: dict[str, str] = {}
     for d in cfg["directions"]:
@@ -1036,8 +1134,8 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
                 force = settings.force if settings.force is not None else solver.auto_force()
                 init, init_rho = load_warm_start(wpath, mask, settings, force, voxel)
                 log.info("%s: warm start from %s", d, wpath)
-            else:
-                log.warning("%s: warm-start file %s not found, starting from rest", d, wpath)
+            else:  # a silent cold start costs 60-70 % more steps and changes k within its tolerance
+                raise FlowInputError(f"{d}: warm-start field {wpath} not found")
         res = solver.run(d, initial_velocity=init, initial_density=init_rho)
         results[d] = res
         vpath = stage_dir / f"velocity_{d}.npz"
@@ -1072,6 +1170,9 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
         "velocity_files": files,
         "directions": {d: r.to_dict() for d, r in results.items()},
     })
+    if fraction is not None:
+        out["gray"] = {**gray.summary(fraction, voxel), "tau": settings.tau,
+                       "model": "lbmpy PSM (solid collision 1), viscosity and drive corrected, AA streaming"}
     write_json_atomic(stage_dir / OUTPUT_FILE, out)
     return out
 

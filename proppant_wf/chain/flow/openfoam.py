@@ -24,6 +24,10 @@ Physics and conventions (identical to the lattice-Boltzmann backend):
   ``voxel**2`` for m^2. As with LB the permeability refers to the full grid height ``nz * voxel``.
 * Second-order finite volumes: plane Poiseuille between the plates gives exactly
   ``k = h^2/12 (1 + 2/N^2)`` (N cells across the gap), i.e. +0.5 % at N = 20; LB TRT gives ``1/(2h^2)``.
+* Gray voxels (optional ``solid_fraction.npy``, :mod:`gray`): the Brinkman equation's Darcy term as porosity
+  sources per cellZone (``explicitPorositySource``, DarcyForchheimer), ``1/k_s`` with ``k_s`` from the LB's
+  relation for the fraction, plus face corrections that give cell-centred volumes the Brinkman interface
+  (:func:`gray.resistance`).
 * The run stops on the flux, not on residuals: when the relative change of the flux from one iteration to
   the next stays below ``tolerance`` for ``consecutive`` iterations, the file ``STOP`` is created in the
   case, which OpenFOAM's ``abort`` function object turns into "write now and end" (parallel-safe).
@@ -64,6 +68,7 @@ from typing import Any
 import jinja2
 import numpy as np
 
+from proppant_wf.chain.flow import gray
 from proppant_wf.chain.flow.backend import (
     DIRECTIONS,
     OUTPUT_FILE,
@@ -156,8 +161,18 @@ class OpenFOAMSettings:
     """Dynamic viscosity of the fluid, Pa s (only for the SI velocity and pressure scales)."""
     density: float = 1000.0
     """Fluid density, kg/m^3 (only for the SI scales)."""
+    tau: float = gray.DEFAULT_TAU
+    """The LB relaxation time that gives a gray fraction B its meaning, the permeability k_s
+    (:func:`gray.brinkman_permeability`); the finite-volume solve itself does not depend on it."""
+    gray_zones: int = 48
+    """At most this many cellZones of equal Darcy coefficient (:func:`gray.sink_zones`): each costs a few
+    passes over the mesh per iteration."""
+    gray_tolerance: float = 0.01
+    """Relative width of a coefficient bin when the cells hold more distinct values than ``gray_zones``."""
 
     def __post_init__(self) -> None:
+        if self.gray_zones < 1 or not self.gray_tolerance > 0:
+            raise ValueError("gray_zones must be >= 1 and gray_tolerance > 0")
         if self.z_boundary not in ("walls", "periodic"):
             raise ValueError(f"z_boundary must be 'walls' or 'periodic', got {self.z_boundary!r}")
         if self.u_solver not in ("GAMG", "smoothSolver"):
@@ -403,8 +418,10 @@ class OpenFOAMFlowSolver:
     """
 
     def __init__(self, mask: np.ndarray, voxel: float, settings: OpenFOAMSettings | None = None,
-                 work_dir: str | Path | None = None) -> None:
+                 work_dir: str | Path | None = None, fraction: np.ndarray | None = None) -> None:
         self.settings = settings = settings or OpenFOAMSettings()
+        # gray voxels (B in (0, 1)) are fluid cells with a Darcy sink; B = 1 voxels are solid
+        mask, self.fraction = gray.split(mask, fraction)
         geometry = pore_geometry(mask, voxel, settings.z_boundary)
         self.mask, self.voxel, self.shape = geometry.mask, geometry.voxel, geometry.shape
         self.n_voxels, self.n_fluid, self.porosity = geometry.n_cells, geometry.n_fluid, geometry.porosity
@@ -419,6 +436,7 @@ class OpenFOAMFlowSolver:
         self.jinja = _jinja_env()
         self._meshes: list[tuple[np.ndarray, Path]] = []  # (cells, case dir holding that mesh)
         self.version = "unknown"
+        self.gray_info: dict[str, Any] | None = None  # gray cells, zones, sink deviation (set per run)
 
     def close(self) -> None:
         """Remove the temporary work directory (only when none was given)."""
@@ -508,7 +526,23 @@ class OpenFOAMFlowSolver:
             raise FlowStageError(f"subsetMesh left {n_mesh} cells, expected {labels.size} fluid cells; "
                                  f"see {case / 'log.subsetMesh'}")
         shutil.rmtree(sets, ignore_errors=True)
+        zones, _ = self._gray_zones(cells)
+        if zones:
+            self._write_cell_zones(case, zones)
         return time.perf_counter() - t0
+
+    def _write_cell_zones(self, case: Path, zones: list[np.ndarray]) -> None:
+        """``constant/polyMesh/cellZones``: the gray zones ``gray0``, ``gray1``, ... (subset-mesh labels, which
+        subsetMesh numbers in the order of the kept voxels). Zones are part of the mesh, so decomposePar
+        splits them with it and a copied mesh keeps them."""
+        with open(case / "constant" / "polyMesh" / "cellZones", "w") as fh:
+            fh.write(self.jinja.get_template("cellZones.j2").render())
+            fh.write(f"\n{len(zones)}\n(\n")
+            for z, labels in enumerate(zones):
+                fh.write(f"gray{z}\n{{\n    type cellZone;\n    cellLabels List<label> {labels.size}\n(\n")
+                fh.write("\n".join(map(str, labels.tolist())))
+                fh.write("\n);\n}\n")
+            fh.write(")\n")
 
     def _mesh_for(self, case: Path, cells: np.ndarray) -> float:
         """Put the mesh of ``cells`` into ``case``: copied from an earlier case, or built."""
@@ -524,6 +558,50 @@ class OpenFOAMFlowSolver:
         return secs
 
     # -- run --------------------------------------------------------------------------------------------
+
+    def _write_case(self, case: Path, direction: str, axis: int, force: float, cells: np.ndarray) -> float:
+        """The case's dictionaries, mesh and initial fields (drive along ``axis``, the gray cells' sinks);
+        returns the seconds spent meshing."""
+        s = self.settings
+        cyclic, walls = self._patches()
+        fvec = ["0", "0", "0"]
+        fvec[axis] = repr(force)
+        system, constant, zero = case / "system", case / "constant", case / "0"
+        common = {"direction": direction}
+        _render(self.jinja, "controlDict.j2", system / "controlDict", max_iterations=s.max_iterations,
+                write_format=s.write_format, flux_patch=f"{direction}1", stop_file=STOP_FILE, **common)
+        _render(self.jinja, "fvSchemes.j2", system / "fvSchemes", **common)
+        _render(self.jinja, "fvSolution.j2", system / "fvSolution", p_tolerance=s.p_tolerance,
+                p_rel_tol=s.p_rel_tol, u_tolerance=s.u_tolerance, u_rel_tol=s.u_rel_tol, relax_u=s.relax_u,
+                u_solver=s.u_solver,
+                **common)
+        _, sinks = self._gray_zones(cells)
+        _render(self.jinja, "fvOptions.j2", system / "fvOptions", force_vector=" ".join(fvec),
+                gray_sinks=[repr(float(v)) for v in sinks], **common)
+        _render(self.jinja, "transportProperties.j2", constant / "transportProperties", nu=1, **common)
+        _render(self.jinja, "turbulenceProperties.j2", constant / "turbulenceProperties", **common)
+        setup_s = self._mesh_for(case, cells)  # needs system/controlDict; 0/ comes after subsetMesh
+        _render(self.jinja, "U.j2", zero / "U", cyclic_patches=cyclic, wall_patches=walls, **common)
+        _render(self.jinja, "p.j2", zero / "p", cyclic_patches=cyclic, wall_patches=walls, **common)
+        return setup_s
+
+    def _gray_zones(self, cells: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """The mesh cells with a Darcy coefficient (:func:`gray.resistance`: the gray cells, with their wall
+        corrections, and the clear cells beside them), grouped by coefficient (:func:`gray.sink_zones`): per
+        zone the labels of its cells in the subset mesh, and the coefficients (voxel units, ``nu = 1``)."""
+        if self.fraction is None:
+            return [], np.zeros(0)
+        s = self.settings
+        coeff = gray.resistance(self.fraction, cells, s.tau, s.z_boundary == "periodic")
+        kept = coeff.ravel(order="F")[np.flatnonzero(cells.ravel(order="F"))]  # mesh cell n: n-th kept voxel
+        labels = np.flatnonzero(kept > 0.0)
+        if labels.size == 0:
+            return [], np.zeros(0)
+        zone, values = gray.sink_zones(kept[labels], s.gray_tolerance, s.gray_zones)
+        deviation = float(np.max(np.abs(values[zone] / kept[labels] - 1.0)))
+        self.gray_info = {"cells": int(labels.size), "zones": int(values.size), "max_sink_deviation": deviation,
+                          "tau": s.tau}
+        return [labels[zone == z] for z in range(values.size)], values
 
     def run(self, direction: str = "x") -> PermeabilityResult:
         """Steady flow under a body force along ``direction``; returns the permeability.
@@ -558,27 +636,13 @@ class OpenFOAMFlowSolver:
             return self._result(direction, case, force, 0.0, 0.0, 0, True, 0.0, 0.0, 0.0, 0.0, 0, 1)
 
         cyclic, walls = self._patches()
-        fvec = ["0", "0", "0"]
-        fvec[axis] = repr(force)
-        system, constant, zero = case / "system", case / "constant", case / "0"
         common = {"direction": direction}
         processes = self._processes(n_cells)
-        _render(self.jinja, "controlDict.j2", system / "controlDict", max_iterations=s.max_iterations,
-                write_format=s.write_format, flux_patch=f"{direction}1", stop_file=STOP_FILE, **common)
-        _render(self.jinja, "fvSchemes.j2", system / "fvSchemes", **common)
-        _render(self.jinja, "fvSolution.j2", system / "fvSolution", p_tolerance=s.p_tolerance,
-                p_rel_tol=s.p_rel_tol, u_tolerance=s.u_tolerance, u_rel_tol=s.u_rel_tol, relax_u=s.relax_u,
-                u_solver=s.u_solver,
-                **common)
-        _render(self.jinja, "fvOptions.j2", system / "fvOptions", force_vector=" ".join(fvec), **common)
-        _render(self.jinja, "transportProperties.j2", constant / "transportProperties", nu=1, **common)
-        _render(self.jinja, "turbulenceProperties.j2", constant / "turbulenceProperties", **common)
-        setup_s = self._mesh_for(case, cells)  # needs system/controlDict; 0/ comes after subsetMesh
-        _render(self.jinja, "U.j2", zero / "U", cyclic_patches=cyclic, wall_patches=walls, **common)
-        _render(self.jinja, "p.j2", zero / "p", cyclic_patches=cyclic, wall_patches=walls, **common)
+        setup_s = self._write_case(case, direction, axis, force, cells)
 
         t0 = time.perf_counter()
         if processes > 1:
+            system = case / "system"
             split = _split(processes, self.shape)
             # Every cyclic pair is kept whole on one processor per face pair: a face pair split between two
             # processors becomes a processorCyclic face and drops out of the patch, so the flux summed over
@@ -741,7 +805,8 @@ def _mesh_cells(case: Path) -> int | None:
 
 
 def permeability(mask: np.ndarray, voxel: float, direction: str = "x", *, case_dir: str | Path | None = None,
-                 settings: OpenFOAMSettings | None = None, **options: Any) -> PermeabilityResult:
+                 settings: OpenFOAMSettings | None = None, fraction: np.ndarray | None = None,
+                 **options: Any) -> PermeabilityResult:
     """Permeability (m^2) of a voxel mask along one direction with simpleFoam, run in-process.
 
     Args:
@@ -752,19 +817,21 @@ def permeability(mask: np.ndarray, voxel: float, direction: str = "x", *, case_d
             is removed afterwards.
         settings: an :class:`OpenFOAMSettings`; or give its fields as keyword ``options``
             (``z_boundary="periodic"``, ``processes=2``, ...).
+        fraction: optional gray fractions ``B`` (:mod:`gray`): partial voxels get the Darcy sink of their
+            permeability, ``B = 1`` voxels are solid.
     """
     if settings is None:
         settings = OpenFOAMSettings(**options)
     elif options:
         raise TypeError("give either settings or keyword options, not both")
-    with OpenFOAMFlowSolver(mask, voxel, settings, work_dir=case_dir) as solver:
+    with OpenFOAMFlowSolver(mask, voxel, settings, work_dir=case_dir, fraction=fraction) as solver:
         return solver.run(direction)
 
 
 # --------------------------------------------------------------------------------------------- stage
 
 # keys of flow_input.json that belong to the lattice-Boltzmann backend only
-_LB_ONLY = {"tau", "magic", "check_interval", "max_steps", "dtype", "target", "warm_start", "pin_steps"}
+_LB_ONLY = {"magic", "check_interval", "max_steps", "dtype", "target", "warm_start", "pin_steps"}
 
 
 def read_flow_input(stage_dir: str | Path) -> dict[str, Any]:
@@ -778,7 +845,9 @@ def read_flow_input(stage_dir: str | Path) -> dict[str, Any]:
     ``"openfoam"`` mapping that overrides the top level: ``processes``, ``max_iterations`` (5000),
     ``min_iterations``, ``consecutive`` (3), ``relax_u`` (0.95), ``p_rel_tol``, ``u_rel_tol``,
     ``p_tolerance``, ``u_tolerance``, ``write_format`` (``"binary"``), ``reconstruct``, ``timeout`` (s),
-    ``cells_per_process``, ``keep_filtered_pockets``. LB-only keys are ignored.
+    ``cells_per_process``, ``keep_filtered_pockets``, ``gray_zones`` (48), ``gray_tolerance`` (0.01).
+    ``tau`` (the LB's) gives a gray fraction its permeability (``solid_fraction.npy``, see :mod:`gray`).
+    Other LB-only keys are ignored.
     """
     stage_dir = Path(stage_dir)
     raw, path = read_input_json(stage_dir)
@@ -805,7 +874,8 @@ def _parse_flow_input(raw: dict[str, Any], path: Path) -> dict[str, Any]:
     fields = {"tolerance": float, "consecutive": int, "min_iterations": int, "max_iterations": int,
               "z_boundary": str, "reynolds_target": float, "cells_per_process": int, "relax_u": float,
               "p_tolerance": float, "p_rel_tol": float, "u_tolerance": float, "u_rel_tol": float,
-              "write_format": str, "u_solver": str, "reconstruct": bool, "keep_filtered_pockets": bool}
+              "write_format": str, "u_solver": str, "reconstruct": bool, "keep_filtered_pockets": bool,
+              "tau": float, "gray_zones": int, "gray_tolerance": float}
     known = set(fields) | {"voxel", "directions", "viscosity", "density", "force", "threads", "processes",
                            "timeout", "backend"}
     unknown = sorted(set(merged) - known - _LB_ONLY)
@@ -835,13 +905,14 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
     (stage_dir / OUTPUT_FILE).unlink(missing_ok=True)  # a failed rerun must not leave a stale result
     cfg = read_flow_input(stage_dir)
     mask = load_mask(stage_dir)
+    fraction = gray.load_fraction(stage_dir, mask)
     settings: OpenFOAMSettings = cfg["settings"]
     env_processes = os.environ.get("PWF_OPENFOAM_PROCESSES", "").strip()
     if env_processes:
         settings.processes = int(env_processes)
     voxel = float(cfg["voxel"])
     t0 = time.perf_counter()
-    solver = OpenFOAMFlowSolver(mask, voxel, settings, work_dir=stage_dir / CASES_DIR)
+    solver = OpenFOAMFlowSolver(mask, voxel, settings, work_dir=stage_dir / CASES_DIR, fraction=fraction)
     results = {d: solver.run(d) for d in cfg["directions"]}
     out: dict[str, Any] = {}
     for d in ("x", "y", "z"):
@@ -871,6 +942,9 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
         "cases": {d: str(Path(r.case_dir).relative_to(stage_dir)) for d, r in results.items()},
         "directions": {d: r.to_dict() for d, r in results.items()},
     })
+    if fraction is not None:
+        out["gray"] = {**gray.summary(fraction, voxel), "model": "Darcy sink -(nu/k_s) U per cellZone",
+                       **(solver.gray_info or {})}
     write_json_atomic(stage_dir / OUTPUT_FILE, out)
     return out
 

@@ -8,10 +8,12 @@ inputs   the DEM step's ``dem.npz`` (grains and plate positions) and, for a coup
          (chain/pore_space/faces.py) and written as height grids (``faces.npz``: ``x``, ``y``, ``bottom``,
          ``top``, m, on the voxel columns)
 outputs  ``mask.npy`` (solid = True, (nx, ny, nz), x–y periodic, z from the lowest point of the bottom face to
-         the highest of the top face), one folder per backend (``lbm/``, ``openfoam/``) with the backend's own
+         the highest of the top face), ``solid_fraction.npy`` when a ``pore_space`` hook leaves gray voxels
+         (chain/flow/gray.py), one folder per backend (``lbm/``, ``openfoam/``) with the backend's own
          ``flow_input.json``, ``flow_output.json`` and logs, and ``flow.json``: per backend kx, ky (m²), the
-         mean k, porosity, Reynolds number, iterations; the aperture w (m) and the conductivity k·w in m³,
-         µm²·cm and mD·ft; and, with both backends, their relative difference.
+         mean k, porosity, Reynolds number, iterations; the gray voxels and their volume (m³); the aperture
+         w (m) and the conductivity k·w in m³, µm²·cm and mD·ft; and, with both backends, their relative
+         difference.
 
 The flow case section (``flow:`` in the case file) is :class:`proppant_wf.case.Flow`, validated with the
 rest of the case before anything runs; :func:`controls` returns it.
@@ -29,6 +31,7 @@ import numpy as np
 from scipy.interpolate import RegularGridInterpolator
 
 from proppant_wf.case import FLOW_BACKENDS, Case, Flow, units
+from proppant_wf.chain.flow import gray
 from proppant_wf.chain.pore_space import faces as contact_faces
 from proppant_wf.chain.pore_space import voxelize
 from proppant_wf.errors import FlowError
@@ -59,6 +62,7 @@ class PoreSpace:
     voxel: float
     aperture: float
     wall_misfit: float
+    fraction: np.ndarray | None = None  # the hooks' solid fraction when some voxel is partial (gray), else None
 
 
 @dataclass(frozen=True)
@@ -137,23 +141,32 @@ def pack_porosity(mask: np.ndarray, voxel: float, aperture: float, case: Case) -
 def _hooked_pore_space(directory: Path, pores: PoreSpace, acting: list) -> PoreSpace:
     """The mechanisms' ``pore_space`` hooks on the solid fraction; ``mask.npy`` rewritten with their result.
 
-    The backends take solid or fluid voxels only: a partial fraction is refused with the mechanism named.
+    Voxels of fraction 1 are solid in ``mask.npy``; when some voxel is partial (0 < fraction < 1: gray,
+    e.g. fines), ``solid_fraction.npy`` holds the whole field beside it (chain/flow/gray.py) and the
+    backends solve the gray medium. A pure 0/1 field writes no fraction file (the solvers run as before).
     """
+    stale = directory / gray.FRACTION_FILE
+    stale.unlink(missing_ok=True)
     if not acting:
         return pores
     field_ = hooks.PoreSpaceField(pores.mask.astype(np.float64), pores.voxel, pores.aperture)
     for mech, params in acting:
         field_ = mech.pore_space(field_, params)
-        fraction = np.asarray(field_.solid_fraction)
+        fraction = np.asarray(field_.solid_fraction, dtype=np.float64)
         if fraction.shape != pores.mask.shape:
             raise FlowError(f"mechanisms.{mech.name}: pore_space returned a field of shape {fraction.shape}; "
                             f"the pore space is {pores.mask.shape}")
-        if np.any((fraction > 0.0) & (fraction < 1.0)):
-            raise FlowError(f"mechanisms.{mech.name}: pore_space made partial solid fractions, which the flow "
-                            f"backends do not take yet (solid 1 or fluid 0 only)")
-    mask = np.asarray(field_.solid_fraction) >= 1.0
+        if not np.all(np.isfinite(fraction)) or fraction.min() < 0.0 or fraction.max() > 1.0:
+            raise FlowError(f"mechanisms.{mech.name}: pore_space returned solid fractions outside [0, 1]")
+    fraction = np.asarray(field_.solid_fraction, dtype=np.float64)
+    mask = fraction >= 1.0
+    if mask.all():
+        raise FlowError(f"mechanisms.{acting[-1][0].name}: pore_space left no fluid voxel")
     np.save(directory / "mask.npy", mask)
-    return PoreSpace(mask, pores.voxel, pores.aperture, pores.wall_misfit)
+    partial = bool(np.any((fraction > 0.0) & (fraction < 1.0)))
+    if partial:
+        np.save(directory / gray.FRACTION_FILE, fraction)
+    return PoreSpace(mask, pores.voxel, pores.aperture, pores.wall_misfit, fraction if partial else None)
 
 
 def _hooked_permeability(out: dict[str, Any], acting: list) -> None:
@@ -190,11 +203,15 @@ def run_flow(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | Non
     out: dict[str, Any] = {"voxel": voxel, "voxel_nominal": flow.voxel, "wall_misfit_voxels": pores.wall_misfit,
                            "grid": list(mask.shape), "aperture": pores.aperture, "deformed_faces": faces is not None,
                            "flow_height": height, "grid_porosity": voxelize.porosity(mask),
-                           "porosity": pack_porosity(mask, voxel, pores.aperture, case), "backends": {}}
+                           "porosity": pack_porosity(mask, voxel, pores.aperture, case),
+                           **gray.summary(pores.fraction, voxel), "backends": {}}
     for backend in flow.backends:
         sub = directory / backend
         sub.mkdir(exist_ok=True)
         shutil.copyfile(directory / "mask.npy", sub / "mask.npy")
+        (sub / gray.FRACTION_FILE).unlink(missing_ok=True)
+        if pores.fraction is not None:
+            shutil.copyfile(directory / gray.FRACTION_FILE, sub / gray.FRACTION_FILE)
         spec: dict[str, Any] = {"voxel": voxel, "directions": list(flow.directions), "dtype": flow.dtype,
                                 "tolerance": flow.tolerance, "max_steps": flow.max_steps,
                                 "viscosity": flow.viscosity}
@@ -202,7 +219,9 @@ def run_flow(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | Non
             spec["threads"] = flow.threads  # LB: OpenMP threads; OpenFOAM: MPI processes
         if backend == "lbm":
             spec["target"] = flow.target
-        warm = previous / backend if previous is not None else None
+        # absolute: the backend resolves a relative path against its own stage folder, where a run directory
+        # given relative to the working folder (the default runs/<name>) is not
+        warm = (previous / backend).resolve() if previous is not None else None
         if backend == "lbm" and flow.warm_start and warm is not None and list(warm.glob("velocity_*.npz")):
             spec["warm_start"] = str(warm)
         atomic_write_text(sub / "flow_input.json", json.dumps(spec, indent=1))
