@@ -71,7 +71,8 @@ def test_in_solver_chain_follows_the_declared_hooks():
     assert mech_mod.in_solver_chain(reg["embedment"]) and reg["embedment"].chain_hooks == (hooks.INTRINSIC,)
     assert mech_mod.in_solver_chain(reg["softening"]) and hooks.MATERIAL in reg["softening"].chain_hooks
     assert reg["crushing"].chain_hooks == (hooks.BETWEEN_INCREMENTS,)
-    for name in ("roughness", "fines", "plasticity", "creep"):
+    assert reg["fines"].chain_hooks == (hooks.PORE_SPACE,)
+    for name in ("roughness", "plasticity", "creep"):
         assert not mech_mod.in_solver_chain(reg[name]), name
 
 

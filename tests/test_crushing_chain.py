@@ -69,3 +69,21 @@ def test_a_rerun_crushes_the_same_grains(crushed_run, tmp_path):
     assert [r.name.split("-")[1:] for r in again.steps] == [r.name.split("-")[1:] for r in result.steps]
     with np.load(result.steps[-1].path("dem.npz")) as a, np.load(again.steps[-1].path("dem.npz")) as b:
         assert np.array_equal(np.sort(a["radius"]), np.sort(b["radius"]))
+
+
+def test_fines_from_crushing_clog_the_pores_and_leave_the_width(tmp_path):
+    """Sand crushed at 13.8 MPa, solved without and with the fines the crushing and the contacts shed: the same
+    DEM (cached), the flow stage alone reruns, lodged fines make gray and solid voxels and k falls."""
+    base = {"proppant": {"type": "sand", "sieve": "20/40"}, "coupling": {"enabled": False},
+            "flow": {"backend": "lbm", "voxel": "0.04 mm", "directions": ["x"]}, "closure_pressures": ["13.8 MPa"]}
+    crushing = {"crushing": {"min_fragment_radius": "0.1 mm"}}
+    plain = pipeline.run(small_case(**base, mechanisms=crushing), tmp_path, pipeline.Progress(quiet=True))
+    fines = pipeline.run(small_case(**base, mechanisms=crushing | {"fines": {"fines_yield": 0.02}}), tmp_path,
+                         pipeline.Progress(quiet=True))
+    assert all(r.cached for r in fines.steps) and not fines.flow[0].cached
+    assert fines.steps[0].info["grains_deleted"] > 0  # there was crushing to shed fines
+    without, with_fines = plain.flow[0].info, fines.flow[0].info
+    assert with_fines["k"] < 0.95 * without["k"]
+    assert with_fines["aperture"] == without["aperture"]
+    solid_before = np.load(plain.flow[0].path("mask.npy")).sum()
+    assert np.load(fines.flow[0].path("mask.npy")).sum() > solid_before or with_fines["gray_voxels"] > 0

@@ -34,7 +34,7 @@ def _series(tmp_path, overrides=None, conditions=None, pressures=(13.8, 41.4, 13
     (tmp_path / "d.csv").write_text(f"closure_pressure_MPa,width_um,sigma_width_um\n{rows}\n")
     study = {"name": "s", "base": {"proppant": {"type": "ceramic", "sieve": "20/40"}, "rock": "sandstone_2h",
                                    "plates": {"length_x": "2.4 mm", "length_y": "2.4 mm", "thickness": "5 mm"},
-                                   "mechanisms": {"fines": {"fines_yield": 0.02}}},
+                                   "mechanisms": {"plasticity": {}}},
              "series": [{"name": "one", "overrides": overrides or {}, "conditions": conditions or {},
                          "data": "d.csv"}]}
     path = tmp_path / "s.yaml"
@@ -44,8 +44,9 @@ def _series(tmp_path, overrides=None, conditions=None, pressures=(13.8, 41.4, 13
 
 def test_which_mechanisms_the_solver_chain_represents():
     reg = mech_mod.registry()
-    assert {n for n, m in reg.items() if mech_mod.in_solver_chain(m)} >= {"embedment", "softening", "crushing"}
-    for name in ("roughness", "fines", "plasticity", "creep"):
+    assert {n for n, m in reg.items() if mech_mod.in_solver_chain(m)} >= {"embedment", "softening", "crushing",
+                                                                          "fines"}
+    for name in ("roughness", "plasticity", "creep"):
         assert not mech_mod.in_solver_chain(reg[name]), name
 
 
@@ -78,14 +79,14 @@ def test_the_chain_case_carries_the_model_and_the_measured_pressures(tmp_path):
     assert again.rock.youngs_modulus == pytest.approx(expected, rel=1e-12)
     assert again.closure_pressures == case.closure_pressures
     assert info["applied"] == ["rock_modulus_scale = 0.5", "embedment", "softening"]
-    # the case's own fines cannot be run by the chain: said so, not run as if they were
-    assert info["not_in_chain"] == [full.not_in_chain_line("fines")]
-    assert info["not_in_chain"][0].startswith("fines: not in the solver chain yet — fast model only")
+    # the case's own plasticity cannot be run by the chain: said so, not run as if it were
+    assert info["not_in_chain"] == [full.not_in_chain_line("plasticity")]
+    assert info["not_in_chain"][0].startswith("plasticity: not in the solver chain yet — fast model only")
     assert any(n.startswith("conductivity_scale = 2 not applied") for n in info["notes"])
     # the fast model on the chain's case (embedment only) agrees with the fast model of the full model
-    # without fines: the transformation is the fast path's softening and rock scale
-    s_nofines = dataclasses.replace(s, case=dataclasses.replace(s.case, mechanisms={}))
-    a = calibrate.predict_series(s_nofines, mechs, {"rock_modulus_scale": 0.5})
+    # without plasticity: the transformation is the fast path's softening and rock scale
+    s_plain = dataclasses.replace(s, case=dataclasses.replace(s.case, mechanisms={}))
+    a = calibrate.predict_series(s_plain, mechs, {"rock_modulus_scale": 0.5})
     b = fast.predict(case, s.data.pressure)
     assert np.allclose(a.width, b.width, rtol=1e-12)
 
@@ -170,7 +171,7 @@ class FastChain(full.ChainPredictor):
         return summary, False
 
 
-def test_diagnose_full_confirms_softening_and_says_fines_are_fast_model_only(six_series, tmp_path, monkeypatch):
+def test_diagnose_full_confirms_softening_and_says_plasticity_is_fast_model_only(six_series, tmp_path, monkeypatch):
     cases = []
     monkeypatch.setattr(full, "ChainPredictor", type("P", (FastChain,), {"cases": cases}))
     fast_result = diagnose.diagnose(six_series)
@@ -185,15 +186,15 @@ def test_diagnose_full_confirms_softening_and_says_fines_are_fast_model_only(six
     soaked = [c.rock.youngs_modulus for c in cases[len(six_series.series):] if c.name.endswith("21d")]
     assert soaked and max(soaked) < 0.2 * 20e9  # the 21-day series ran on the softened rock
 
-    fined = synth.make_study(tmp_path / "fines", "fines", seed=1)
-    fast_result = diagnose.diagnose(fined)
-    assert fast_result["verdict"] == "fines"
+    plastic = synth.make_study(tmp_path / "plastic", "plasticity", seed=1)
+    fast_result = diagnose.diagnose(plastic)
+    assert fast_result["verdict"] == "plasticity"
     cases.clear()
-    out = full.diagnose_full(fined, fast_result, max_runs=1000)
+    out = full.diagnose_full(plastic, fast_result, max_runs=1000)
     (cand,) = out["candidates"]
     assert cand["in_solver_chain"] is False and cand["confirmed"] is None and out["confirmed"] is None
-    assert out["message"].startswith("fines: not in the solver chain yet — fast model only")
-    assert len(cases) == len(fined.series)  # only the model without it ran: fines were not run as if
+    assert out["message"].startswith("plasticity: not in the solver chain yet — fast model only")
+    assert len(cases) == len(plastic.series)  # only the model without it ran: plasticity was not run as if
     assert all(c.mechanisms == {} for c in cases)
 
 

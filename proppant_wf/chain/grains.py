@@ -36,8 +36,27 @@ def grain_set(dem_npz: Path, case: Case, branch: str = "radius") -> GrainSet:
                               pair_ids=d["pair_contact_ids"][:, :2], pair_force=d["pair_contact_force"],
                               box_x=case.plates.length_x, box_y=case.plates.length_y, branch=branch)
         pressure = float(d["closure_pressure"])
+        points, pairs = _contacts(d, case)
     return GrainSet(ids.copy(), position.copy(), radius.copy(), stress, octahedral_shear_stress(stress), pressure,
-                    case.proppant.name)
+                    case.proppant.name, points, pairs)
+
+
+def _contacts(d, case: Case) -> tuple[np.ndarray, np.ndarray]:
+    """Every contact's point (M, 3) and its two grains' ids (M, 2; -1 for a plate): the plate contacts' own
+    points, and the grain pairs' where their surfaces meet (R1/(R1+R2) along the line of centres)."""
+    ids, position, radius = d["grain_id"], d["position"], d["radius"]
+    row = {int(g): i for i, g in enumerate(ids)}
+    wall = np.column_stack([d["wall_contact_grain"], np.full(len(d["wall_contact_grain"]), -1)])
+    pair_ids = d["pair_contact_ids"][:, :2].astype(np.int64)
+    first = np.array([row[int(g)] for g in pair_ids[:, 0]], dtype=int)
+    second = np.array([row[int(g)] for g in pair_ids[:, 1]], dtype=int)
+    sep = position[second] - position[first]
+    for axis, length in ((0, case.plates.length_x), (1, case.plates.length_y)):
+        sep[:, axis] -= length * np.round(sep[:, axis] / length)
+    share = (radius[first] / (radius[first] + radius[second]))[:, None] if len(first) else np.zeros((0, 1))
+    points = np.vstack([np.asarray(d["wall_contact_point"], float).reshape(-1, 3),
+                        (position[first] + share * sep).reshape(-1, 3)])
+    return points, np.vstack([wall.reshape(-1, 2), pair_ids.reshape(-1, 2)]).astype(np.int64)
 
 
 @dataclass(frozen=True)

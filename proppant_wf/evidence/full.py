@@ -49,7 +49,6 @@ MAX_RUNS_LIMIT = 10_000
 # why a built-in is not in the chain yet (a plugin without chain hooks gets the generic line)
 NOT_IN_CHAIN_WHY = {
     "roughness": "the DEM and FE plates have flat faces; no plate_faces hook yet",
-    "fines": "the flow stage does not apply fines to the pore space or the permeability yet",
     "plasticity": "the FE rock plates are linear elastic",
     "creep": "the chain has no time at pressure",
 }

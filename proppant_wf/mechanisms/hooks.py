@@ -44,6 +44,8 @@ class GrainSet:
     octahedral_shear_stress: np.ndarray  # (N,) Pa (Eq. 4)
     closure_pressure: float  # Pa, of the hold just finished
     proppant: str  # "ceramic", "sand", "custom"
+    contact_point: np.ndarray | None = None  # (M, 3) m, where the grains touch each other and the plates
+    contact_grains: np.ndarray | None = None  # (M, 2) the ids of the two grains (-1: a plate)
 
     NEW_GRAIN = -1
 
@@ -83,6 +85,9 @@ class PoreSpaceField:
     solid_fraction: np.ndarray  # (nx, ny, nz) float in [0, 1]
     voxel: float  # m
     aperture: float  # m, mean gap between the faces
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, the corner of voxel (0, 0, 0); x, y periodic
+    grains: GrainSet | None = None  # the grains between the faces, with their stress and contacts
+    pack_grains: int = 0  # grains of the initial pack: ids above it are fragments of crushed grains
 
 
 @dataclass(frozen=True)

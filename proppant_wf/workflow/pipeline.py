@@ -286,7 +286,8 @@ def _flow_steps(chain: ChainSteps, case: Case, steps: list[StageRecord]) -> list
               "faces": "deformed" if case.coupling.enabled else "flat"}
     if acting := chain.plan.acting_on(hooks.FLOW_HOOKS):
         inputs["mechanisms"] = acting
-    hooked = permeability.FlowHooks(chain.plan.at(hooks.PORE_SPACE), chain.plan.at(hooks.PERMEABILITY), chain.faces)
+    hooked = permeability.FlowHooks(chain.plan.at(hooks.PORE_SPACE), chain.plan.at(hooks.PERMEABILITY), chain.faces,
+                                    int(chain.pack_record.info["grains"]))
     upstream_kernel: list[StageRecord] = []
     kernel_npz: Path | None = None
     if case.coupling.enabled:

@@ -31,6 +31,7 @@ import numpy as np
 from scipy.interpolate import RegularGridInterpolator
 
 from proppant_wf.case import FLOW_BACKENDS, Case, Flow, units
+from proppant_wf.chain import grains
 from proppant_wf.chain.flow import gray
 from proppant_wf.chain.pore_space import faces as contact_faces
 from proppant_wf.chain.pore_space import voxelize
@@ -63,6 +64,7 @@ class PoreSpace:
     aperture: float
     wall_misfit: float
     fraction: np.ndarray | None = None  # the hooks' solid fraction when some voxel is partial (gray), else None
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, the corner of voxel (0, 0, 0)
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,7 @@ class FlowHooks:
     pore_space: list = field(default_factory=list)  # [(mechanism, params)] with a pore_space hook
     permeability: list = field(default_factory=list)  # [(mechanism, params)] with a permeability hook
     plate_faces: hooks.PlateFaces | None = None  # heights of the rigid plates' faces (None: flat)
+    pack_grains: int = 0  # grains of the initial pack (ids above it are fragments)
 
 
 def _face_on_columns(faces: hooks.PlateFaces, heights: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -127,7 +130,7 @@ def pore_space(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | N
     np.save(directory / "mask.npy", mask)
     if faces is not None or plate_faces is not None:
         atomic_save_npz(directory / FACES_OUTPUT, x=x, y=y, bottom=bottom, top=top)
-    return PoreSpace(mask, voxel, float(np.mean(top) - np.mean(bottom)), misfit)
+    return PoreSpace(mask, voxel, float(np.mean(top) - np.mean(bottom)), misfit, origin=(0.0, 0.0, z_lo))
 
 
 def pack_porosity(mask: np.ndarray, voxel: float, aperture: float, case: Case) -> float:
@@ -138,7 +141,8 @@ def pack_porosity(mask: np.ndarray, voxel: float, aperture: float, case: Case) -
     return fluid / (aperture * case.plates.length_x * case.plates.length_y)
 
 
-def _hooked_pore_space(directory: Path, pores: PoreSpace, acting: list) -> PoreSpace:
+def _hooked_pore_space(directory: Path, pores: PoreSpace, acting: list, grains: hooks.GrainSet | None = None,
+                       pack_grains: int = 0) -> PoreSpace:
     """The mechanisms' ``pore_space`` hooks on the solid fraction; ``mask.npy`` rewritten with their result.
 
     Voxels of fraction 1 are solid in ``mask.npy``; when some voxel is partial (0 < fraction < 1: gray,
@@ -149,7 +153,8 @@ def _hooked_pore_space(directory: Path, pores: PoreSpace, acting: list) -> PoreS
     stale.unlink(missing_ok=True)
     if not acting:
         return pores
-    field_ = hooks.PoreSpaceField(pores.mask.astype(np.float64), pores.voxel, pores.aperture)
+    field_ = hooks.PoreSpaceField(pores.mask.astype(np.float64), pores.voxel, pores.aperture, pores.origin, grains,
+                                  pack_grains)
     for mech, params in acting:
         field_ = mech.pore_space(field_, params)
         fraction = np.asarray(field_.solid_fraction, dtype=np.float64)
@@ -166,7 +171,8 @@ def _hooked_pore_space(directory: Path, pores: PoreSpace, acting: list) -> PoreS
     partial = bool(np.any((fraction > 0.0) & (fraction < 1.0)))
     if partial:
         np.save(directory / gray.FRACTION_FILE, fraction)
-    return PoreSpace(mask, pores.voxel, pores.aperture, pores.wall_misfit, fraction if partial else None)
+    return PoreSpace(mask, pores.voxel, pores.aperture, pores.wall_misfit, fraction if partial else None,
+                     pores.origin)
 
 
 def _hooked_permeability(out: dict[str, Any], acting: list) -> None:
@@ -197,7 +203,8 @@ def run_flow(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | Non
     flow = controls(case)
     hooked = hooked or FlowHooks()
     pores = pore_space(directory, case, dem_npz, faces, flow.voxel, flow.fit_voxel, hooked.plate_faces)
-    pores = _hooked_pore_space(directory, pores, hooked.pore_space)
+    grain_set = grains.grain_set(dem_npz, case) if hooked.pore_space else None
+    pores = _hooked_pore_space(directory, pores, hooked.pore_space, grain_set, hooked.pack_grains)
     mask, voxel = pores.mask, pores.voxel
     height = mask.shape[2] * voxel  # the flow domain's height (k is over the whole domain, Eq. 7)
     out: dict[str, Any] = {"voxel": voxel, "voxel_nominal": flow.voxel, "wall_misfit_voxels": pores.wall_misfit,
