@@ -16,18 +16,11 @@ import yaml
 
 from proppant_wf import mechanisms as mech_mod
 from proppant_wf.mechanisms import Mechanism, hooks
+from tests.conftest import TINY_RUN
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGINS = Path(__file__).resolve().parent / "plugins"
-TINY = {
-    "name": "hooks",
-    "proppant": {"type": "ceramic", "sieve": "20/40"},
-    "rock": "sandstone_2h",
-    "plates": {"length_x": "2.4 mm", "length_y": "2.4 mm", "thickness": "5 mm"},
-    "closure_pressures": ["13.8 MPa", "27.6 MPa"],
-    "coupling": {"enabled": False},
-    "flow": {"backend": "lbm", "voxel": "0.04 mm"},
-}
+TINY = TINY_RUN | {"name": "hooks"}  # a 2.4 mm monolayer between rigid plates, LB at 0.04 mm
 
 
 def pwf(*args: str, plugins: bool = True, cwd: Path = ROOT) -> subprocess.CompletedProcess:
