@@ -385,6 +385,22 @@ def voronoi_patches(points: np.ndarray, lx: float, ly: float) -> list[tuple[int,
     return pieces
 
 
+NEEDLE_ANGLE = math.radians(0.1)  # a fan triangle this sharp made LIGGGHTS abort silently (crushed fragments)
+
+
+def _min_fan_angle(centre: np.ndarray, poly: np.ndarray) -> float:
+    """The smallest angle (rad) of the fan triangles (centre, poly[k], poly[k+1])."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    c = np.broadcast_to(centre, a.shape)
+
+    def angle(p, q, r):  # at p, between p->q and p->r
+        u, v = q - p, r - p
+        cos = np.einsum("ij,ij->i", u, v) / (np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1))
+        return np.arccos(np.clip(cos, -1.0, 1.0))
+
+    return float(min(angle(c, a, b).min(), angle(a, b, c).min(), angle(b, c, a).min()))
+
+
 def patch_triangles(points: np.ndarray, heights: np.ndarray, lx: float, ly: float, z0: float = 0.0
                     ) -> np.ndarray:
     """Triangles (T, 3, 3) of the patch surface: each Voronoi piece as a fan at z0 + its owner's height.
@@ -403,6 +419,8 @@ def patch_triangles(points: np.ndarray, heights: np.ndarray, lx: float, ly: floa
         inward /= np.linalg.norm(inward, axis=1)[:, None]
         depth = float(np.min(np.einsum("ij,ij->i", seed - poly, inward)))  # > 0: the seed is inside the piece
         centre = seed + 0.3 * depth * direction if depth > 0 else poly.mean(axis=0)
+        if _min_fan_angle(centre, poly) < NEEDLE_ANGLE:  # a seed all but on an edge: LIGGGHTS aborts on needles
+            centre = poly.mean(axis=0)
         for k in range(len(poly)):
             a, b = poly[k], poly[(k + 1) % len(poly)]
             tri = np.array([[centre[0], centre[1], z], [a[0], a[1], z], [b[0], b[1], z]])
