@@ -108,8 +108,10 @@ def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.P
     result = RunResult(case, ws, pack_record, records[0], records[1:], reference, flow_records, plan.record())
 
     progress.start("results")
+    started = time.perf_counter()
     results.write(result)
-    progress.done("results", StageRecord("results", ws.root, {}, seconds=0.0), str(ws.root))
+    progress.done("results", StageRecord("results", ws.root, {}, seconds=time.perf_counter() - started),
+                  str(ws.root))
     return result
 
 
@@ -287,7 +289,7 @@ def _flow_steps(chain: ChainSteps, case: Case, steps: list[StageRecord]) -> list
     if acting := chain.plan.acting_on(hooks.FLOW_HOOKS):
         inputs["mechanisms"] = acting
     hooked = permeability.FlowHooks(chain.plan.at(hooks.PORE_SPACE), chain.plan.at(hooks.PERMEABILITY), chain.faces,
-                                    int(chain.pack_record.info["grains"]))
+                                    int(chain.pack_record.info["grains"]), progress.note)
     upstream_kernel: list[StageRecord] = []
     kernel_npz: Path | None = None
     if case.coupling.enabled:

@@ -8,9 +8,11 @@ the atomic JSON writer, the command-line entry and the parent's side of the subp
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import sys
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -219,8 +221,45 @@ def stage_main(prog: str, argv: Sequence[str] | None, run_stage: Callable[[Path]
     return 0
 
 
+PROGRESS_SECONDS = 5.0  # how often a long solve's progress reaches the terminal
+
+
+class ProgressWatch:
+    """While a backend runs, every ``PROGRESS_SECONDS`` the newest progress line of its log (the LB's
+    ``step ... k ... rel. change``, OpenFOAM's ``iteration ... rel. change``) goes to ``show``."""
+
+    def __init__(self, log: Path, show: Callable[[str], None], prog: str) -> None:
+        self.log, self.show, self.prog = log, show, prog
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._watch, daemon=True)
+
+    def __enter__(self) -> ProgressWatch:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(timeout=2 * PROGRESS_SECONDS)
+
+    def _watch(self) -> None:
+        offset, shown = 0, ""
+        while not self.stop.wait(PROGRESS_SECONDS):
+            try:
+                with open(self.log, errors="replace") as fh:
+                    fh.seek(offset)
+                    new = fh.read()
+                    offset = fh.tell()
+            except OSError:
+                continue
+            lines = [ln for ln in new.splitlines() if "rel. change" in ln]
+            if lines and lines[-1] != shown:
+                shown = lines[-1]
+                self.show(f"{self.prog}: " + shown.split(" INFO ", 1)[-1].strip())
+
+
 def run_subprocess(prog: str, stage_dir: str | Path, log_file: str, env: Mapping[str, str],
-                   python: str | None = None, timeout: float | None = None) -> dict[str, Any]:
+                   python: str | None = None, timeout: float | None = None,
+                   watch: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run ``python -m proppant_wf.chain.flow.<prog> STAGE_DIR`` and return its ``flow_output.json``.
 
     Raises :class:`FlowError` (``FlowStageError``) naming the stage's log file, with its last lines, when the
@@ -228,6 +267,8 @@ def run_subprocess(prog: str, stage_dir: str | Path, log_file: str, env: Mapping
     """
     stage_dir = Path(stage_dir).resolve()
     out_path = stage_dir / OUTPUT_FILE
-    run_solver([python or sys.executable, "-m", f"proppant_wf.chain.flow.{prog}", str(stage_dir)], error=FlowError,
-               solver=f"{prog} flow backend", log=stage_dir / log_file, env=env, timeout=timeout, outputs=[out_path])
+    cmd = [python or sys.executable, "-m", f"proppant_wf.chain.flow.{prog}", str(stage_dir)]
+    with ProgressWatch(stage_dir / log_file, watch, prog) if watch else contextlib.nullcontext():
+        run_solver(cmd, error=FlowError, solver=f"{prog} flow backend", log=stage_dir / log_file, env=env,
+                   timeout=timeout, outputs=[out_path])
     return json.loads(out_path.read_text())

@@ -51,7 +51,7 @@ import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
-from collections.abc import Mapping, Sequence  # noqa: E402
+from collections.abc import Callable, Mapping, Sequence  # noqa: E402
 from dataclasses import asdict, dataclass, field  # noqa: E402
 from typing import Any  # noqa: E402
 
@@ -893,7 +893,9 @@ class LBMFlowSolver:
                 rel = abs(u_mean - prev) / max(abs(u_mean), 1e-300)
                 below = below + 1 if rel < s.tolerance else 0
             prev = u_mean
-            log.info("%s step %7d  <u> %.8e  rel. change %.3e  %.1f MLUPS", direction, steps, u_mean, rel,
+            # the line the parent shows as live progress (backend.ProgressWatch): step, k, convergence
+            log.info("%s step %7d  <u> %.8e  k %.5e m2  rel. change %.3e (tolerance %.1e)  %.1f MLUPS", direction,
+                     steps, u_mean, s.nu * u_mean / force * self.voxel**2, rel, s.tolerance,
                      self.n_cells * (steps - pin_steps) / max(t_loop, 1e-12) / 1e6)
             if below >= 2:
                 converged = True
@@ -1178,8 +1180,9 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
 
 
 def run_flow_stage(stage_dir: str | Path, python: str | None = None, threads: int | None = None,
-                   timeout: float | None = None) -> dict[str, Any]:
-    """Run ``python -m proppant_wf.chain.flow.lbm STAGE_DIR`` as a subprocess and return its output JSON.
+                   timeout: float | None = None, watch: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run ``python -m proppant_wf.chain.flow.lbm STAGE_DIR`` as a subprocess and return its output JSON
+    (``watch``: called every few seconds with the solve's progress line).
 
     Raises :class:`FlowStageError` naming ``STAGE_DIR/flow_lbm.log`` (with its last lines) on failure.
     """
@@ -1190,7 +1193,7 @@ def run_flow_stage(stage_dir: str | Path, python: str | None = None, threads: in
     env.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see main()
     if threads:
         env["OMP_NUM_THREADS"] = str(int(threads))
-    return run_subprocess("lbm", stage_dir, LOG_FILE, env, python, timeout)
+    return run_subprocess("lbm", stage_dir, LOG_FILE, env, python, timeout, watch)
 
 
 def _reexec_with_fixed_hash_seed() -> None:

@@ -60,7 +60,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -950,7 +950,7 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
 
 
 def run_flow_stage(stage_dir: str | Path, python: str | None = None, threads: int | None = None,
-                   timeout: float | None = None) -> dict[str, Any]:
+                   timeout: float | None = None, watch: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run ``python -m proppant_wf.chain.flow.openfoam STAGE_DIR`` as a subprocess; return its output JSON.
 
     ``threads`` sets the number of MPI processes (``PWF_OPENFOAM_PROCESSES``, overriding flow_input.json).
@@ -962,7 +962,7 @@ def run_flow_stage(stage_dir: str | Path, python: str | None = None, threads: in
     env = dict(os.environ)
     if threads:
         env["PWF_OPENFOAM_PROCESSES"] = str(int(threads))
-    return run_subprocess("openfoam", stage_dir, LOG_FILE, env, python, timeout)
+    return run_subprocess("openfoam", stage_dir, LOG_FILE, env, python, timeout, watch)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

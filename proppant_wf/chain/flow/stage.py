@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -75,6 +76,7 @@ class FlowHooks:
     permeability: list = field(default_factory=list)  # [(mechanism, params)] with a permeability hook
     plate_faces: hooks.PlateFaces | None = None  # heights of the rigid plates' faces (None: flat)
     pack_grains: int = 0  # grains of the initial pack (ids above it are fragments)
+    progress: Callable[[str], None] | None = None  # where a long solve's live progress goes (None: nowhere)
 
 
 def _face_on_columns(faces: hooks.PlateFaces, heights: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -232,7 +234,7 @@ def run_flow(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | Non
         if backend == "lbm" and flow.warm_start and warm is not None and list(warm.glob("velocity_*.npz")):
             spec["warm_start"] = str(warm)
         atomic_write_text(sub / "flow_input.json", json.dumps(spec, indent=1))
-        result = _backend(backend).run_flow_stage(sub)
+        result = _backend(backend).run_flow_stage(sub, watch=hooked.progress)
         out["backends"][backend] = _summary(result)
     ks = [b["k"] for b in out["backends"].values()]
     out["k"] = float(np.mean(ks))

@@ -1,0 +1,33 @@
+"""Live progress of a long flow solve: the newest progress line of the backend's log reaches the terminal
+every few seconds while the solver runs, and nothing when nobody listens."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from proppant_wf.chain.flow import backend
+
+
+def test_the_watch_forwards_the_newest_progress_line(tmp_path, monkeypatch):
+    monkeypatch.setattr(backend, "PROGRESS_SECONDS", 0.05)
+    log = tmp_path / "flow_lbm.log"
+    log.write_text("")
+    shown: list[str] = []
+
+    def solver() -> None:  # writes like the LB does, one check after another
+        for step in range(1, 6):
+            with open(log, "a") as fh:
+                fh.write(f"2026-12-15 10:00:0{step} INFO x step {step * 1000:7d}  <u> 1.0e-05  k 7.1e-10 m2  "
+                         f"rel. change {10.0 ** -step:.3e} (tolerance 1.0e-05)  50.0 MLUPS\n")
+                fh.write("2026-12-15 10:00:00 INFO something else\n")
+            time.sleep(0.08)
+
+    with backend.ProgressWatch(log, shown.append, "lbm"):
+        worker = threading.Thread(target=solver)
+        worker.start()
+        worker.join()
+        time.sleep(0.15)
+    assert shown and all(line.startswith("lbm: x step") and "rel. change" in line for line in shown)
+    assert "step    5000" in shown[-1] and "k 7.1e-10 m2" in shown[-1]
+    assert len(shown) == len(set(shown))  # a line is shown once
