@@ -18,7 +18,7 @@ import h5py
 import numpy as np
 import yaml
 
-from proppant_wf import __version__
+from proppant_wf._version import __version__
 from proppant_wf.case import units
 from proppant_wf.chain import coupling as coupling_stage
 from proppant_wf.results.summary import RunSummary

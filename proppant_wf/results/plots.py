@@ -1,6 +1,8 @@
 """The run's figures: ``width.png`` and ``conductivity.png`` against closure pressure (from the SI
-:class:`~proppant_wf.results.summary.RunSummary`, converted to MPa, psi, mm, mD*ft and um2*cm on the axes), and
-maps of the contact faces of a coupled run (``maps/faces_<step>.png``, from the coupling's ``coupling.npz``).
+:class:`~proppant_wf.results.summary.RunSummary`, converted to MPa, psi, mm, mD*ft and um2*cm on the axes),
+maps of the contact faces of a coupled run (``maps/faces_<step>.png``, from the coupling's ``coupling.npz``) and,
+beside them, the flow speed on the mid-plane between the faces (``maps/flow_<step>.png``, from the flow
+stage's mask and lattice-Boltzmann velocity, scaled to 1 kPa/m as in the VTK files).
 
 matplotlib is imported only when a figure is drawn (the Agg backend: no display needed).
 """
@@ -14,6 +16,7 @@ import numpy as np
 
 from proppant_wf.case import units
 from proppant_wf.chain import coupling as coupling_stage
+from proppant_wf.results import vtk
 from proppant_wf.results.summary import RunSummary
 from proppant_wf.workflow.record import RunResult
 
@@ -112,4 +115,60 @@ def _faces_figure(data: dict[str, np.ndarray]) -> Any:
             ax.set_xlabel("x (mm)")
             ax.set_ylabel("y (mm)")
             fig.colorbar(mesh, ax=ax, shrink=0.85)
+    return fig
+
+
+def plot_flow(folder: Path, result: RunResult) -> None:
+    """Per closure pressure with a lattice-Boltzmann velocity field: the speed on the grid's mid-plane for
+    each driving direction (mm/s at 1 kPa/m), the grains' sections grey, the in-plane velocity as arrows."""
+    folder.mkdir(exist_ok=True)
+    for step, flow in zip(result.steps, result.flow, strict=False):
+        with np.load(step.path("dem.npz")) as d:
+            dem = {k: d[k] for k in d.files}
+        fields = vtk.flow_fields(flow.directory, dem, result.case.flow.fit_voxel)
+        if not fields.velocity:
+            continue  # OpenFOAM only: no velocity on the voxel grid
+        fig = _flow_figure(fields)
+        pressure = float(dem["closure_pressure"])
+        fig.suptitle(f"{result.case.name}: {units.format_quantity(pressure, 'MPa', 'pressure')} "
+                     f"({units.format_quantity(pressure, 'psi', 'pressure')}), k "
+                     f"{units.convert(fields.permeability, 'um2', 'permeability'):.4g} µm²; flow speed on the "
+                     f"mid-plane at {vtk.REFERENCE_GRADIENT / 1e3:g} kPa/m")
+        _save(fig, folder / f"flow_{vtk.pressure_tag(step)}.png", dpi=110)
+
+
+def _flow_figure(fields: vtk.FlowFields) -> Any:
+    """One map per driving direction of the mid-plane speed (mm/s) with arrows of the in-plane velocity;
+    solid voxels grey; lengths in mm."""
+    plt = _pyplot()
+    mm = units.UNITS["length"]["mm"]
+    nx, ny, nz = fields.mask.shape
+    layer = nz // 2
+    extent = (0.0, nx * fields.voxel / mm, 0.0, ny * fields.voxel / mm)
+    directions = list(fields.velocity)
+    speeds = {d: np.linalg.norm(v[:, :, layer, :], axis=-1) * 1e3 for d, v in fields.velocity.items()}
+    top = max(float(s.max()) for s in speeds.values()) or 1.0
+    fig, axes = plt.subplots(1, len(directions), figsize=(5.2 * len(directions) + 1.0, 5.4), squeeze=False)
+    cmap = plt.get_cmap("turbo").copy()
+    cmap.set_bad("0.75")  # the grains' sections
+    step = max(1, nx // 16)  # about 16 arrows across
+    cx = (np.arange(nx) + 0.5) * fields.voxel / mm
+    cy = (np.arange(ny) + 0.5) * fields.voxel / mm
+    for ax, d in zip(axes[0], directions, strict=True):
+        solid = fields.mask[:, :, layer]
+        speed = np.ma.masked_where(solid, speeds[d])
+        image = ax.imshow(speed.T, origin="lower", extent=extent, cmap=cmap, vmin=0.0, vmax=top,
+                          interpolation="nearest")
+        u = fields.velocity[d][::step, ::step, layer, :2]
+        keep = ~solid[::step, ::step]
+        gx, gy = np.meshgrid(cx[::step], cy[::step], indexing="ij")
+        # the fastest arrow spans about one arrow spacing
+        ax.quiver(gx[keep], gy[keep], u[..., 0][keep], u[..., 1][keep], color="white", edgecolor="black",
+                  linewidth=0.3, width=0.0035, headwidth=3.5, angles="xy", scale_units="xy",
+                  scale=top * 1e-3 / (step * fields.voxel / mm))
+        ax.set_title(f"flow driven along {d}", fontsize=10)
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_aspect("equal")
+        fig.colorbar(image, ax=ax, shrink=0.85, label="speed (mm/s)")
     return fig

@@ -10,19 +10,45 @@ less the reduction of the same pack between rigid plates for a multilayer.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import io
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 
+from proppant_wf.case import Case
 from proppant_wf.chain import coupling as coupling_stage
 from proppant_wf.physics import fracture
-from proppant_wf.workflow.record import RunResult
 from proppant_wf.workflow.workspace import StageRecord
+
+
+class RunResult(Protocol):
+    """What a summary reads of a finished run: :class:`proppant_wf.workflow.record.RunResult` (named here by its
+    shape, so that the record can offer its own ``summary`` without an import circle)."""
+
+    case: Case
+    pack: StageRecord
+    seating: StageRecord
+    steps: list[StageRecord]
+    reference: list[StageRecord]
+    flow: list[StageRecord]
+
+    @property
+    def coupled(self) -> bool: ...
+
 
 NAN = float("nan")
 RUN_FIELDS = ("case_name", "coupled", "has_flow")  # of the whole run; every other field has one entry per pressure
+# the SI unit of each per-pressure field that has one (the rest are ratios, counts and flags)
+SI_UNITS = {"closure_pressure": "Pa", "aperture": "m", "initial_aperture": "m", "plate_force": "N",
+            "transducer_width": "m", "initial_transducer_width": "m", "embedment_depth": "m",
+            "rigid_width_reduction": "m", "rp_top": "m", "rv_top": "m", "ra_top": "m", "rp_bottom": "m",
+            "rv_bottom": "m", "ra_bottom": "m", "max_von_mises_top": "Pa", "max_von_mises_bottom": "Pa",
+            "coupling_residual": "m", "rock_seconds": "s", "kx": "m2", "ky": "m2", "permeability": "m2",
+            "conductivity": "m3"}
 
 
 @dataclass(frozen=True)
@@ -70,6 +96,30 @@ class RunSummary:
 
     def __len__(self) -> int:
         return int(np.asarray(self.closure_pressure).size)
+
+    @classmethod
+    def columns(cls) -> list[str]:
+        """The per-pressure fields, in order (every field but :data:`RUN_FIELDS`)."""
+        return [f.name for f in dataclasses.fields(cls) if f.name not in RUN_FIELDS]
+
+    def records(self) -> list[dict[str, Any]]:
+        """One dict per closure pressure, the SI values as Python floats, ints and bools (no pandas needed;
+        ``pandas.DataFrame(summary.records())`` makes a table of it); units in :data:`SI_UNITS`."""
+        values = {name: np.asarray(getattr(self, name)).tolist() for name in self.columns()}
+        return [{name: column[i] for name, column in values.items()} for i in range(len(self))]
+
+    def to_csv(self, path: str | Path | None = None) -> str:
+        """The records as CSV, SI, the unit in each header (``closure_pressure_Pa``, ``aperture_m``); written to
+        ``path`` when given. Returns the text."""
+        names = self.columns()
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow([f"{n}_{SI_UNITS[n]}" if n in SI_UNITS else n for n in names])
+        for record in self.records():
+            writer.writerow([repr(v) if isinstance(v, float) else v for v in record.values()])
+        if path is not None:
+            Path(path).write_text(buf.getvalue())
+        return buf.getvalue()
 
     @classmethod
     def filled(cls, case_name: str, closure_pressure: Any, coupled: bool = False, has_flow: bool = False,
