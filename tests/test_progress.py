@@ -6,11 +6,12 @@ from __future__ import annotations
 import threading
 import time
 
+from proppant_wf.chain import watch
 from proppant_wf.chain.flow import backend
 
 
 def test_the_watch_forwards_the_newest_progress_line(tmp_path, monkeypatch):
-    monkeypatch.setattr(backend, "PROGRESS_SECONDS", 0.05)
+    monkeypatch.setattr(watch, "PROGRESS_SECONDS", 0.05)
     log = tmp_path / "flow_lbm.log"
     log.write_text("")
     shown: list[str] = []
@@ -23,7 +24,7 @@ def test_the_watch_forwards_the_newest_progress_line(tmp_path, monkeypatch):
                 fh.write("2026-12-15 10:00:00 INFO something else\n")
             time.sleep(0.08)
 
-    with backend.ProgressWatch(log, shown.append, "lbm"):
+    with watch.LogWatch(log, shown.append, backend.flow_progress("lbm")):
         worker = threading.Thread(target=solver)
         worker.start()
         worker.join()
@@ -31,3 +32,13 @@ def test_the_watch_forwards_the_newest_progress_line(tmp_path, monkeypatch):
     assert shown and all(line.startswith("lbm: x step") and "rel. change" in line for line in shown)
     assert "step    5000" in shown[-1] and "k 7.1e-10 m2" in shown[-1]
     assert len(shown) == len(set(shown))  # a line is shown once
+
+
+def test_the_dem_hold_progress_reads_the_servo_history():
+    from proppant_wf.chain import dem
+
+    pick = dem.hold_progress(0.01)
+    assert pick("# step force_N plate_z_m kinetic_J force_error kinetic_ratio") is None
+    message = pick("124000 78.9 0.000708228 1.2e-09 0.0031 2.5e-05")
+    assert message == "dem: step 124000, force error 3.10e-03 (tolerance 1e-02), kinetic ratio 2.50e-05, " \
+                      "plate at 0.7082 mm"

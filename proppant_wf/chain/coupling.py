@@ -107,7 +107,7 @@ def settings(case: Case) -> Settings:
     return Settings(cells=cells, grading=c.grading, support=c.support, patch_radius=c.patch_cells * cell,
                     tolerance=c.tolerance,
                     max_iterations=c.max_iterations, relaxation=c.relaxation, acceleration=c.acceleration,
-                    python=c.python)
+                    python=None)  # rock.run_rock_stage: $PWF_DOLFINX_PYTHON or this interpreter, never the case
 
 
 def hashed_inputs(case: Case) -> dict[str, Any]:
@@ -612,7 +612,7 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
             f"dem-{tag}-i{k}", inputs=base_inputs | {"iteration": k, "plates": _plates_key(plates)},
             upstream=chain,
             run=lambda d, prev=dem_prev, pl=plates, k=k: dem.run_step(d, case, pack, pressure, f"{tag}_i{k}", prev, pl,
-                                                                      edits=edits if k == 0 else None),
+                                                                      edits=edits if k == 0 else None, watch=log),
             outputs=list(dem.OUTPUTS))
         rock_record = inner.stage(
             f"rock-{tag}-i{k}", inputs=base_inputs | {"iteration": k}, upstream=[dem_record, kernel_stage_record],

@@ -28,9 +28,11 @@ plate material). The Hertz overlap at a grain-plate contact *is* the local inden
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +43,7 @@ from proppant_wf.case import Case
 from proppant_wf.case.units import exact
 from proppant_wf.chain.pack import Pack
 from proppant_wf.chain.solver_process import run_solver
+from proppant_wf.chain.watch import LogWatch
 from proppant_wf.errors import DemError, SolverError  # SolverError: its old home was here
 from proppant_wf.workflow.workspace import atomic_save_npz, atomic_write_text
 
@@ -185,7 +188,21 @@ def render_deck(case: Case, settings: StepSettings, tag: str, top_z: float, rest
 
 # --- running ------------------------------------------------------------------------------------------
 
-def run_liggghts(stage_dir: Path, mpi_ranks: int = 1, timeout: float | None = None) -> float:
+def hold_progress(force_tolerance: float) -> Callable[[str], str | None]:
+    """The progress message of a hold check in ``servo.txt`` (step, force, plate z, kinetic energy, force error,
+    kinetic ratio), or None for its header."""
+    def pick(line: str) -> str | None:
+        fields = line.split()
+        if line.startswith("#") or len(fields) < 6:
+            return None
+        step, _force, plate_z, _kinetic, error, ratio = (float(v) for v in fields[:6])
+        return (f"dem: step {step:.0f}, force error {error:.2e} (tolerance {force_tolerance:.0e}), kinetic ratio "
+                f"{ratio:.2e}, plate at {plate_z * 1e3:.4f} mm")
+    return pick
+
+
+def run_liggghts(stage_dir: Path, mpi_ranks: int = 1, timeout: float | None = None,
+                 watch: Callable[[str], None] | None = None, force_tolerance: float = 0.01) -> float:
     """Run ``deck.in`` in ``stage_dir``; return the wall time. Raises :class:`DemError` (a :class:`SolverError`)
     naming ``liggghts.out`` with its last lines when LIGGGHTS fails, reports an ERROR, runs past ``timeout``
     or leaves out the dumps, servo history and restart file that the deck writes."""
@@ -195,8 +212,10 @@ def run_liggghts(stage_dir: Path, mpi_ranks: int = 1, timeout: float | None = No
     screen = stage_dir / "liggghts.out"
     outputs = [stage_dir / name for name in ("grains.dump", "wall_contacts.dump", "pair_contacts.dump", "servo.txt",
                                              "restart.bin")]
-    run = run_solver(cmd, error=DemError, log=screen, cwd=stage_dir, timeout=timeout, screen=screen,
-                     outputs=outputs, failure=_liggghts_error_line)
+    with LogWatch(stage_dir / "servo.txt", watch, hold_progress(force_tolerance)) if watch \
+            else contextlib.nullcontext():
+        run = run_solver(cmd, error=DemError, log=screen, cwd=stage_dir, timeout=timeout, screen=screen,
+                         outputs=outputs, failure=_liggghts_error_line)
     return run.seconds
 
 
@@ -455,7 +474,8 @@ def write_triangle_stl(path: Path, triangles: np.ndarray) -> None:
 
 def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, tag: str,
              previous: Path | None, plates: PlateMeshes | None = None, edits: str | None = None,
-             faces: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, object]:
+             faces: tuple[np.ndarray, np.ndarray] | None = None, watch: Callable[[str], None] | None = None
+             ) -> dict[str, object]:
     """One closure step in ``directory``: render, run LIGGGHTS, parse into ``dem.npz``.
 
     ``previous`` is the directory of the step before (its ``restart.bin`` and plate position are
@@ -465,7 +485,8 @@ def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, t
     STL files instead of the meshes stored in the restart file). ``edits``: LIGGGHTS commands that change the
     restarted grain set (chain/grains.py, from a mechanism between increments). ``faces``: heights of the
     bottom and top faces above their planes, (cells + 1, cells + 1) indexed as :func:`write_plate_stl` takes
-    them (a mechanism's plate faces, mechanisms/hooks.py); ``None``: flat.
+    them (a mechanism's plate faces, mechanisms/hooks.py); ``None``: flat. ``watch``: shown the hold's progress
+    every few seconds while LIGGGHTS runs.
     """
     if edits is not None and previous is None:
         raise ValueError("grain edits need a restarted step (they act between increments)")
@@ -499,7 +520,7 @@ def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, t
     atomic_write_text(directory / "deck.in", render_deck(case, settings, tag, top_z, restart, damping,
                                                          settle=plates is not None,
                                                          edits_file="edits.in" if edits else None))
-    seconds = run_liggghts(directory, case.dem.mpi_ranks)
+    seconds = run_liggghts(directory, case.dem.mpi_ranks, watch=watch, force_tolerance=case.dem.force_tolerance)
     result = parse_step(directory, settings, bottom_z=0.0)
     if plates is not None:
         result |= {"plate_bottom_points": np.asarray(plates.bottom_points, float).reshape(-1, 2),

@@ -249,7 +249,7 @@ def _dem_stage(chain: ChainSteps, case: Case, pack: packing.Pack, step: DemStep,
         prev_dir = previous.directory if previous else None
         record = ws.stage(step.name, inputs=inputs, upstream=[upstream],
                           run=lambda d: dem.run_step(d, case, pack, step.pressure, lig_tag, prev_dir, edits=text,
-                                                     faces=stl_faces) | extra,
+                                                     faces=stl_faces, watch=progress.note) | extra,
                           outputs=list(dem.OUTPUTS))
     progress.done(step.label, record, _detail(record, coupled))
     return record

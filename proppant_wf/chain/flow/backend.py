@@ -12,7 +12,6 @@ import contextlib
 import json
 import logging
 import sys
-import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from proppant_wf.chain.solver_process import run_solver
+from proppant_wf.chain.watch import LogWatch
 from proppant_wf.errors import FlowError, FlowInputError, FlowStageError  # the stage's errors (old names too)
 from proppant_wf.workflow.workspace import atomic_write_text
 
@@ -221,40 +221,12 @@ def stage_main(prog: str, argv: Sequence[str] | None, run_stage: Callable[[Path]
     return 0
 
 
-PROGRESS_SECONDS = 5.0  # how often a long solve's progress reaches the terminal
-
-
-class ProgressWatch:
-    """While a backend runs, every ``PROGRESS_SECONDS`` the newest progress line of its log (the LB's
-    ``step ... k ... rel. change``, OpenFOAM's ``iteration ... rel. change``) goes to ``show``."""
-
-    def __init__(self, log: Path, show: Callable[[str], None], prog: str) -> None:
-        self.log, self.show, self.prog = log, show, prog
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._watch, daemon=True)
-
-    def __enter__(self) -> ProgressWatch:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(timeout=2 * PROGRESS_SECONDS)
-
-    def _watch(self) -> None:
-        offset, shown = 0, ""
-        while not self.stop.wait(PROGRESS_SECONDS):
-            try:
-                with open(self.log, errors="replace") as fh:
-                    fh.seek(offset)
-                    new = fh.read()
-                    offset = fh.tell()
-            except OSError:
-                continue
-            lines = [ln for ln in new.splitlines() if "rel. change" in ln]
-            if lines and lines[-1] != shown:
-                shown = lines[-1]
-                self.show(f"{self.prog}: " + shown.split(" INFO ", 1)[-1].strip())
+def flow_progress(prog: str) -> Callable[[str], str | None]:
+    """The progress message of a flow backend's log line (the LB's ``step ... k ... rel. change``, OpenFOAM's
+    ``iteration ... rel. change``), or None for any other line."""
+    def pick(line: str) -> str | None:
+        return f"{prog}: " + line.split(" INFO ", 1)[-1].strip() if "rel. change" in line else None
+    return pick
 
 
 def run_subprocess(prog: str, stage_dir: str | Path, log_file: str, env: Mapping[str, str],
@@ -268,7 +240,7 @@ def run_subprocess(prog: str, stage_dir: str | Path, log_file: str, env: Mapping
     stage_dir = Path(stage_dir).resolve()
     out_path = stage_dir / OUTPUT_FILE
     cmd = [python or sys.executable, "-m", f"proppant_wf.chain.flow.{prog}", str(stage_dir)]
-    with ProgressWatch(stage_dir / log_file, watch, prog) if watch else contextlib.nullcontext():
+    with LogWatch(stage_dir / log_file, watch, flow_progress(prog)) if watch else contextlib.nullcontext():
         run_solver(cmd, error=FlowError, solver=f"{prog} flow backend", log=stage_dir / log_file, env=env,
                    timeout=timeout, outputs=[out_path])
     return json.loads(out_path.read_text())
