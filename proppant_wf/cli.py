@@ -2,21 +2,31 @@
 ``pwf compare|diagnose|calibrate study.yaml``, ``pwf synth``.
 
 Bad input exits with code 2 and one line naming the field; a failing solver exits with code 1 and
-names its log.
+names its log. ``--json`` prints strict JSON (no ``NaN``/``Infinity``: a non-finite number is ``null``, and the
+object's ``note`` says which); ``--out`` never overwrites a file the study was read from. While a command runs
+solvers, SIGINT and SIGTERM end them before ``pwf`` ends, and each solver dies with ``pwf`` even when ``pwf``
+is killed outright (:mod:`proppant_wf.chain.solver_process`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
+import json
+import math
 import os
+import re
 import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 from proppant_wf import __version__, mechanisms
 from proppant_wf.case import load
+from proppant_wf.case.loading import one_line, show
+from proppant_wf.chain import solver_process
 from proppant_wf.errors import CaseError, SolverError
 
 
@@ -28,14 +38,35 @@ def main(argv: list[str] | None = None) -> int:
     naming the solver and its log, then the log's last lines. Neither ends in a traceback.
     """
     args = build_parser().parse_args(argv)
+    guard = _runs_solvers(args)
     try:
-        return _dispatch(args)
-    except CaseError as exc:
-        print(f"pwf: {_subject(args)}: {exc}", file=sys.stderr)
+        with solver_process.ending_solvers_on_signals() if guard else contextlib.nullcontext():
+            return _dispatch(args)
+    except CaseError as exc:  # one line, whatever the message holds (a value is echoed escaped and short)
+        print(one_line(f"pwf: {_subject(args)}: {exc}"), file=sys.stderr)
         return 2
     except SolverError as exc:
         print(f"pwf: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("pwf: interrupted; its solvers were stopped (pwf run resumes from the last finished stage)",
+              file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # `pwf sweep --dry-run | head`: the reader has gone; end quietly, as a pipe does
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return 128 + 13  # SIGPIPE
+    except OSError as exc:  # an output that cannot be written (a full disk, a read-only folder)
+        where = f"{show(str(exc.filename), 200)}: " if exc.filename else ""
+        print(one_line(f"pwf: {where}{exc.strerror or exc}"), file=sys.stderr)
+        return 1
+
+
+def _runs_solvers(args: argparse.Namespace) -> bool:
+    """Whether the command may start solvers (then SIGINT/SIGTERM must end them: see the module's text)."""
+    if args.command == "run" or getattr(args, "fidelity", "fast") == "full":
+        return True
+    return args.command == "sweep" and not args.dry_run and args.executor == "local"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -143,11 +174,11 @@ def _subject(args: argparse.Namespace) -> Path:
 
 
 def _evidence(args) -> int:
-    import json
-
     from proppant_wf.evidence import calibrate, compare, diagnose, measurements, report, synth
 
     if args.command == "synth":
+        if args.name is not None and (not re.fullmatch(r"[A-Za-z0-9_.-]{1,60}", args.name) or not args.name.strip(".")):
+            raise CaseError(f"--name: {show(args.name)} must be a file name of letters, digits, '_', '-' and '.'")
         study = synth.make_study(args.out, args.hidden, seed=args.seed, kind=args.design, name=args.name)
         print(study.path)
         return 0
@@ -176,7 +207,7 @@ def _evidence(args) -> int:
                    "verdict": result["verdict"], "ambiguous": result["ambiguous"], "message": result["message"]}
             if full_result is not None:
                 out["full"] = full_result
-            print(json.dumps(out, default=float))
+            print(strict_json(out))
         else:
             print(diagnose.format_text(result))
             if full_result is not None:
@@ -185,6 +216,7 @@ def _evidence(args) -> int:
                     print(f"  left out of the full model: {line}")
         return 0
     if args.command == "calibrate":
+        check_output(args.out or study.path.with_suffix(".report.html"), study)  # before the ledger is written
         res, ledger = calibrate.calibrate(study, args.add)
         for entry in ledger:
             params = "; ".join(f"{k} = {v['display']} ({v['interval']})" for k, v in entry["parameters"].items())
@@ -194,9 +226,10 @@ def _evidence(args) -> int:
     else:
         result = compare.compare(study)
     out = args.out or study.path.with_suffix(".report.html")
+    check_output(out, study)
     report.write(study, result, calibrate.read_ledger(study), out)
     if args.command == "compare" and args.json:
-        print(json.dumps(compare.to_json(result, out), default=float))
+        print(strict_json(compare.to_json(result, out)))
         return 0
     if args.command == "compare":
         print(f"fidelity: {result['fidelity']}")
@@ -214,9 +247,12 @@ def _sweep(args) -> int:
     s = sweep.load(args.sweep)
     root = args.out or Path("runs") / s.name
     if args.command == "sweep" and args.dry_run:
-        for p in s.points:
-            print(f"{p.name}  {p.digest}  " + ", ".join(f"{k}={v}" for k, v in p.values.items()))
+        for p in s.points:  # one line a point, whatever its values hold (sweep.describe escapes them)
+            print(f"{p.name}  {p.digest}  {sweep.describe(p.values, limit=400)}")
         return 0
+    jobs = args.jobs if getattr(args, "jobs", None) is not None else s.settings["local"].get("jobs")
+    if jobs is not None and jobs < 1:
+        raise CaseError(f"--jobs: {jobs} must be at least 1")
     dirs = executors.prepare(s, root)
     view = executors.SlurmExecutor.point_states(root)
     states = [executors.combined_state(d, view.get(d.name)) for d in dirs]
@@ -242,7 +278,7 @@ def _sweep(args) -> int:
         job = executors.SlurmExecutor(s.settings.get("slurm")).submit(root, chosen)
         print(f"submitted {len(chosen)} points as Slurm job array {job}")
         return 0
-    codes = executors.LocalExecutor(args.jobs).submit(chosen)
+    codes = executors.LocalExecutor(jobs).submit(chosen)
     failed = sum(1 for c in codes if c != 0)
     print(f"{len(chosen) - failed} of {len(chosen)} points done; {failed} failed (pwf status shows their logs)")
     return 1 if failed else 0
@@ -276,9 +312,8 @@ def doctor() -> int:
         except OSError:
             return ""
 
-    liggghts = os.environ.get("PWF_LIGGGHTS") or shutil.which("liggghts")
-    rows.append(("LIGGGHTS (DEM)", liggghts and deb_version("liggghts") or "?", liggghts,
-                 "apt-get install liggghts (scripts/install.sh)"))
+    liggghts, hint = _liggghts()
+    rows.append(("LIGGGHTS (DEM)", liggghts and deb_version("liggghts") or "?", liggghts, hint))
     mpirun = shutil.which("mpirun")
     rows.append(("Open MPI (parallel DEM)", mpirun and deb_version("openmpi-bin") or "?", mpirun,
                  "apt-get install openmpi-bin"))
@@ -307,8 +342,75 @@ def doctor() -> int:
             print(f"  ok       {label:30s} {version:22s} {path}")
         else:
             missing_required |= label.startswith("LIGGGHTS")
-            print(f"  MISSING  {label:30s} install: {hint}")
+            print(f"  MISSING  {label:30s} {hint if hint.startswith('PWF_') else 'install: ' + hint}")
     return 1 if missing_required else 0
+
+
+def _liggghts() -> tuple[str | None, str]:
+    """The LIGGGHTS ``pwf run`` would start (``PWF_LIGGGHTS``, else ``liggghts`` on PATH), or ``None`` and what
+    to do: a ``PWF_LIGGGHTS`` that is no executable file is reported as missing, not passed over."""
+    stated = os.environ.get("PWF_LIGGGHTS")
+    if stated:
+        path = Path(stated)
+        try:
+            usable, exists = path.is_file() and os.access(path, os.X_OK), path.exists()
+        except (OSError, ValueError):
+            usable, exists = False, False
+        if usable:
+            return stated, ""
+        what = "is not an executable file" if exists else "does not exist"
+        return None, f"PWF_LIGGGHTS={show(stated, 120)} {what}: correct it, or unset it to use liggghts on PATH"
+    return shutil.which("liggghts"), "apt-get install liggghts (scripts/install.sh)"
+
+
+def check_output(out: Path, study: Any) -> None:
+    """Refuse (one line) an ``--out`` report that would overwrite a file the study was read from (the study,
+    its base and series case files, its CSVs, its ledger), that is a folder, or whose folder does not exist."""
+    out = Path(out)
+    try:
+        target = out.resolve()
+        clash = next((p for p in study.inputs if p.resolve() == target), None)
+        is_dir, parent_is_dir = out.is_dir(), out.parent.is_dir()
+    except (OSError, ValueError, RuntimeError):  # a name too long, a NUL, a symlink loop
+        raise CaseError(f"--out: {show(str(out), 200)} is not a usable path") from None
+    if clash is not None:
+        raise CaseError(f"--out: {show(str(out), 200)} is an input of the study ({show(clash.name, 60)}); "
+                        "name another file for the report")
+    if is_dir:
+        raise CaseError(f"--out: {show(str(out), 200)} is a folder; name the report file, e.g. report.html")
+    if not parent_is_dir:
+        raise CaseError(f"--out: folder {show(str(out.parent), 200)} does not exist")
+
+
+def strict_json(obj: Any) -> str:
+    """``obj`` as strict JSON (``allow_nan=False``): NaN and infinities become ``null``, and a ``note`` at the top
+    names where (a reader of the JSON must not take a missing number for a value)."""
+    replaced: list[str] = []
+    clean = _finite(obj, "", replaced)
+    if replaced and isinstance(clean, dict):
+        shown = ", ".join(replaced[:10]) + (f" and {len(replaced) - 10} more" if len(replaced) > 10 else "")
+        clean["note"] = f"non-finite numbers written as null: {shown}"
+    return json.dumps(clean, allow_nan=False)
+
+
+def _finite(value: Any, where: str, replaced: list[str]) -> Any:
+    """``value`` as plain JSON data, every non-finite number ``None`` (its path appended to ``replaced``)."""
+    if isinstance(value, dict):
+        return {str(k): _finite(v, f"{where}.{k}" if where else str(k), replaced) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v, f"{where}[{i}]", replaced) for i, v in enumerate(value)]
+    if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):  # numpy arrays and scalars
+        return _finite(value.tolist(), where, replaced)
+    if value is None or isinstance(value, (str, bool, int)):
+        return value
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    if not math.isfinite(number):
+        replaced.append(f"{where} ({number})")
+        return None
+    return number
 
 
 if __name__ == "__main__":

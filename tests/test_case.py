@@ -302,3 +302,116 @@ def test_pwf_check_passes_every_shipped_case():
         assert proc.returncode == 0, (path, proc.stderr)
         assert all(": note: " in line for line in proc.stderr.splitlines()), proc.stderr  # notes, no refusal
         assert proc.stdout.strip().endswith(f"valid case '{path.stem}'")
+
+
+# --- the one loader and the whole-case checks of issue 16 ----------------------------------------------------
+
+def _check_line(tmp_path, content: bytes, env=None) -> str:
+    """``pwf check`` of a file holding ``content``: exit 2 and its one stderr line."""
+    from proppant_wf import cli
+
+    path = tmp_path / "case.yaml"
+    path.write_bytes(content)
+    proc = _pwf("check", path, env=env) if env else None
+    if proc is not None:
+        assert proc.returncode == 2, proc.stdout + proc.stderr
+        (line,) = proc.stderr.strip().splitlines()
+        return line
+    import contextlib
+    import io
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        assert cli.main(["check", str(path)]) == 2
+    assert err.getvalue().count("\n") == 1, err.getvalue()
+    return err.getvalue().strip()
+
+
+@pytest.mark.parametrize("content, says", [
+    ("name: café\n".encode("latin-1"), "not UTF-8 text (byte 0xe9 on line 1); save the file as UTF-8"),
+    ("name: x\n".encode("utf-16"), "UTF-16 text; save the file as UTF-8"),
+    ("name: x\n".encode("utf-16-le"), "NUL bytes on line 1 (UTF-16 text or a binary file?); save the file as UTF-8"),
+    (b"[" * 500 + b"]" * 500, "line 1: nested deeper than 32 levels"),
+    (b"1: a\nfoo: b\n", "1: unknown section"),
+    (b"dem: {~: 1, foo: 2}\n", "dem.foo: unknown field"),
+    (b"rock: {preset: [steel]}\n", "rock.preset: ['steel'] is not known"),
+    (b"coupling: {rigid_reference: [auto]}\n", "coupling.rigid_reference: ['auto'] must be auto, true or false"),
+    (b"proppant: {type: [ceramic]}\n", "proppant.type: ['ceramic'] is not known"),
+    (b"name: a\nname: b\n", "line 2: key 'name' is given twice"),
+    (b"rock: !!python/object:os.system x\n", "tag 'tag:yaml.org,2002:python/object:os.system' is not allowed"),
+    (b"a: &a [*a]\n", "alias *a refers to a value that contains it"),
+    (b"dem: {seed: 99999999999999999999999}\n", "integer '99999999999999999999999' is beyond 64 bits"),
+    (b"plates: {length_x: 3 mm\n", "not valid YAML at line 2"),
+    (b"name: x\x07\n", "not valid YAML at line 1 (character U+0007 is not allowed)"),
+    (b"--- {}\n--- {}\n", "not valid YAML at line 2"),
+])
+def test_every_unreadable_case_file_is_refused_in_one_line(tmp_path, content, says):
+    line = _check_line(tmp_path, content)
+    assert line.startswith(f"pwf: {tmp_path / 'case.yaml'}: ") and says in line, line
+    assert len(line) <= 300
+
+
+def test_an_alias_bomb_is_refused_before_it_grows(tmp_path):
+    import time
+
+    rows = ['a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+    rows += [f"{c}: &{c} [" + ",".join([f"*{p}"] * 9) + "]" for p, c in zip("abcdefgh", "bcdefghi", strict=True)]
+    bomb = ("\n".join(rows) + "\n").encode()
+    assert len(bomb) < 600  # the issue's file was 484 bytes: 389 MB of error line, 1.6 GB, 22 s
+    start = time.perf_counter()
+    line = _check_line(tmp_path, bomb)
+    assert time.perf_counter() - start < 2.0
+    assert "holds more than 100,000 values once its aliases are expanded (an alias bomb?)" in line
+
+
+def test_values_are_echoed_short_and_on_one_line(tmp_path):
+    line = _check_line(tmp_path, yaml.safe_dump({"flow": {"voxel": "9" * 100_000 + " mm"}}).encode())
+    assert line.startswith(f"pwf: {tmp_path / 'case.yaml'}: flow.voxel: '99999") and len(line) < 250
+    line = _check_line(tmp_path, yaml.safe_dump({"rock": {"preset": "a\nb\x1b[31m"}}).encode())
+    assert "rock.preset: 'a\\nb\\x1b[31m' is not known" in line
+    line = _check_line(tmp_path, yaml.safe_dump({"mechanisms": {"creep": {"rate": list(range(5000))}}}).encode())
+    assert "mechanisms.creep.rate: [0, 1, 2, 3, 4, 5, ...] is not a number or a quantity" in line
+    with pytest.raises(CaseError, match=r"^proppant\.sieve: \[\[\[\[...\]\]\]\] is not known"):
+        case_mod.from_dict({"proppant": {"sieve": [[[[["20/40"]]]]]}})
+
+
+def test_loaded_keys_are_the_strings_written_and_dates_stay_text():
+    from proppant_wf.case import loading
+
+    data = loading.parse_yaml("1: a\n~: b\nyes: c\n1.5: d\nwhen: 2001-12-14\nbig: 12\n", "f")
+    assert data == {"1": "a", "~": "b", "yes": "c", "1.5": "d", "when": "2001-12-14", "big": 12}
+    assert loading.parse_yaml("base: &b {x: 1}\nc: {<<: *b, y: 2}\n", "f")["c"] == {"x": 1, "y": 2}
+    assert loading.parse_yaml("", "f") is None
+
+
+def test_a_mapping_from_python_with_mixed_keys_is_refused_by_name():
+    with pytest.raises(CaseError, match=r"^1: unknown section"):
+        case_mod.from_dict({1: "a", "foo": "b"})
+    with pytest.raises(CaseError, match=r"^case: must be a mapping of sections"):
+        case_mod.from_dict(["steel"])
+
+
+def test_the_count_limits_are_stated_and_raised_explicitly(tmp_path, monkeypatch):
+    big = {"plates": {"length_x": "200 mm", "length_y": "200 mm"}, "proppant": {"type": "sand", "sieve": "100"},
+           "concentration": {"layers": 3}, "coupling": {"enabled": False}, "flow": {"enabled": False}}
+    with pytest.raises(CaseError, match=rf"the limit is {resources.MAX_GRAINS:,} \(PWF_MAX_GRAINS raises it\)$"):
+        case_mod.from_dict(big)
+    monkeypatch.setenv(resources.MAX_GRAINS_ENV, "5e7")
+    assert case_mod.from_dict(big).concentration.layers == 3  # raised on purpose: accepted
+    monkeypatch.setenv(resources.MAX_GRAINS_ENV, "many")
+    with pytest.raises(CaseError, match=r"^PWF_MAX_GRAINS: 'many' is not a count"):
+        case_mod.from_dict(big)
+    monkeypatch.delenv(resources.MAX_GRAINS_ENV)
+    coupled = {"plates": {"length_x": "200 mm", "length_y": "200 mm"}, "flow": {"enabled": False}}
+    with pytest.raises(CaseError, match=r"PWF_MAX_WALL_TRIANGLES raises it\)$"):
+        case_mod.from_dict(coupled)
+    monkeypatch.setenv(resources.MEMORY_ENV, "1")  # the memory limit: PWF_MEMORY_GB states it
+    with pytest.raises(CaseError, match=r"PWF_MEMORY_GB allows 1 GiB$"):
+        case_mod.from_dict({"coupling": {"cells": [60, 60, 30]}})
+
+
+def test_a_case_name_is_one_folder_name():
+    for name in ("..", ".", "a/b", "a\\b", "x" * 201, "", "a b"):
+        with pytest.raises(CaseError, match=r"^name: "):
+            case_mod.from_dict({"name": name})
+    assert case_mod.from_dict({"name": "run-1.b_2"}).name == "run-1.b_2"

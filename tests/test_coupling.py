@@ -158,9 +158,10 @@ def test_coupling_section_of_the_case():
         with pytest.raises(case_mod.CaseError) as err:
             case_mod.from_dict({"coupling": bad})
         assert str(err.value).startswith(field + ":")
-    # the interpreter's path is not part of the stage keys
-    a = case_mod.from_dict({"coupling": {"python": "/opt/py/bin/python3"}})
-    assert coupling.hashed_inputs(a) == coupling.hashed_inputs(case_mod.from_dict({}))
+    # a case file cannot name the rock stage's interpreter (issue 16): PWF_DOLFINX_PYTHON does
+    with pytest.raises(case_mod.CaseError, match=r"^coupling\.python: .*PWF_DOLFINX_PYTHON"):
+        case_mod.from_dict({"coupling": {"python": "/opt/py/bin/python3"}})
+    assert "python" not in coupling.hashed_inputs(case_mod.from_dict({}))["coupling"]
 
 
 # ---------------------------------------------------------------------------------------- real solvers

@@ -217,3 +217,46 @@ def test_a_voxel_sweep_computes_pack_and_dem_once(tmp_path):
                {f: h for f, h in own[name].items() if f != "flow.json"}
     assert (dirs[2] / "run" / "results.csv").read_text() == (alone / "results.csv").read_text()
     assert not any(p.is_symlink() for p in (alone / "stages").iterdir())
+
+
+# ------------------------------------------------------------------------------------------------------------
+# sweep files that used to end in a traceback or a multi-line message (issue 16)
+# ------------------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("text, says", [
+    ("name: s\nbase: {}\ngrid: {1: [a]}\n", "grid.1: not a case field path"),
+    ("name: s\nbase: {}\ngrid: {~: [a]}\n", "grid.~: not a case field path"),
+    ("name: s\nbase: {closure_pressures: [6.9 MPa]}\ngrid: {closure_pressures.first: [1]}\n",
+     "grid.closure_pressures.first: closure_pressures is ['6.9 MPa'], not a section with fields"),
+    ("name: s\nbase: {}\ngrid: {dem.seed: [1]}\npbs: fast\n", "pbs: must be a mapping of fields, got 'fast'"),
+    ("name: s\nbase: {}\ngrid: {dem.seed: [1]}\nlocal: {jobs: 0}\n", "local.jobs: 0 is out of range"),
+    ("name: s\nbase: {}\ngrid: {dem.seed: [1]\n", "not valid YAML at line 4"),
+    ("name: s\nbase: [1]\ngrid: {dem.seed: [1]}\n", "base: [1] must be a case mapping or the path of a case file"),
+    ("name: s\nbase: {}\ngrid: {dem.seed: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10], dem.max_steps: [1000, 2000, 3000, 4000,"
+     " 5000, 6000, 7000, 8000, 9000, 10000], dem.check_interval: [100, 200, 300, 400, 500, 600, 700, 800, 900, 1000],"
+     " flow.max_steps: [100, 200, 300, 400, 500, 600, 700, 800, 900, 1000, 1100]}\n",
+     "grid: 11,000 combinations; a sweep may have at most 10,000 points"),
+    ("name: s\nbase: {}\ndesign: {count: 5, bounds: {rock.youngs_modulus: ['', 2 GPa]}}\n",
+     "design.bounds.rock.youngs_modulus: unit '' is not known"),
+    ("name: s\nbase: {}\ndesign: {count: 5, bounds: {coupling.grading: [1, .inf]}}\n", "must be finite"),
+    ("name: s\nbase: {}\ngrid: {'rock.youngs_modulus\\n': [1 GPa]}\n", "not a case field path"),
+    ("name: s\nbase: {}\ngrid: {rock.youngs_modulus: [\"1\\nTPa\"]}\n", "point 0 (rock.youngs_modulus='1\\nTPa'): "),
+])
+def test_sweep_files_are_refused_in_one_line(tmp_path, capsys, text, says):
+    from proppant_wf import cli
+
+    path = tmp_path / "sweep.yaml"
+    path.write_text(text)
+    assert cli.main(["sweep", "--dry-run", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and says in err, err
+
+
+def test_a_grid_value_with_a_newline_keeps_its_point_on_one_line(tmp_path, capsys):
+    from proppant_wf import cli
+
+    path = write(tmp_path, {"grid": {"rock.youngs_modulus": ["1\nGPa", "2 GPa"]}})  # whitespace: still 1 GPa
+    assert cli.main(["sweep", "--dry-run", str(path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2 and lines[0].endswith("rock.youngs_modulus='1\\nGPa'") and "\n" not in lines[0]
+    assert lines[0].startswith("s-000-youngs_modulus1GPa  ")

@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from proppant_wf.case import materials, resources, units
+from proppant_wf.case import loading, materials, resources, units
+from proppant_wf.case.loading import key_text, show
 from proppant_wf.chain.rock import DEFAULT_SUPPORT, SUPPORTS  # the FE plate's supports: one definition
+from proppant_wf.chain.rock import PYTHON_ENV as ROCK_PYTHON_ENV
 from proppant_wf.errors import CaseError  # defined in the one error tree (proppant_wf/errors.py), exported here
 
 
@@ -79,7 +79,7 @@ class Coupling:
     relaxation: float = 1.0  # relaxation factor of the first update at each pressure
     acceleration: bool = True  # Aitken's dynamic relaxation of the later updates (docs/coupling.md)
     rigid_reference: str = "auto"  # "auto" (multilayer packs), "yes", "no": same pack between steel plates
-    python: str | None = None  # interpreter with dolfinx (else $PWF_DOLFINX_PYTHON, else this one)
+    # no interpreter here: the rock stage's Python comes from $PWF_DOLFINX_PYTHON or is this one (chain/rock.py)
 
     def rock_cells(self, plates: Plates) -> tuple[int, int, int]:
         """The rock mesh: given, or the paper's 1/3 mm cells (exactly 30 x 30 x 15 on the paper's plate)."""
@@ -151,6 +151,8 @@ class Case:
 
 
 DEFAULT_PRESSURES = ("6.9 MPa", "13.8 MPa", "27.6 MPa", "41.4 MPa")
+#: Longest case name: it names the run folder (at most 255 bytes), and a sweep's point names are cut to it.
+MAX_NAME_CHARS = 200
 _TOP_KEYS = {"name", "proppant", "concentration", "rock", "plates", "closure_pressures", "dem",
              "coupling", "mechanisms", "flow"}
 
@@ -158,16 +160,7 @@ _TOP_KEYS = {"name", "proppant", "concentration", "rock", "plates", "closure_pre
 def load(path: str | Path) -> Case:
     """Read and validate a case file."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise CaseError(f"case file {str(path)!r}: cannot be read ({exc.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark else ""
-        raise CaseError(f"case file {str(path)!r}: not valid YAML{where}") from None
+    data = loading.load_yaml(path, f"case file {show(str(path), 200)}")  # UTF-8, bounded depth and aliases
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -178,14 +171,19 @@ def load(path: str | Path) -> Case:
 
 def from_dict(data: dict[str, Any]) -> Case:
     """Validate a case given as a mapping (the parsed YAML)."""
-    source = copy.deepcopy(data)
-    unknown = set(data) - _TOP_KEYS
-    if unknown:
-        key = sorted(unknown)[0]
+    if not isinstance(data, dict):
+        raise CaseError(f"case: must be a mapping of sections, got {show(data)}")
+    key = loading.unknown_key(data, _TOP_KEYS)
+    if key is not None:
         raise CaseError(f"{key}: unknown section; allowed sections are {', '.join(sorted(_TOP_KEYS))}")
-    name = str(data.get("name", "case"))
-    if not name.replace("_", "").replace("-", "").replace(".", "").isalnum():
-        raise CaseError(f"name: {name!r} may contain only letters, digits, '_', '-' and '.'")
+    source = copy.deepcopy(data)
+    given = data.get("name", "case")
+    name = str(given) if isinstance(given, (str, int, float)) else ""
+    # the name becomes a folder (runs/<name>): one path component of letters, digits and _ - . ('.' alone and
+    # '..' have none of the letters or digits, so no name leaves the runs folder)
+    if not name.replace("_", "").replace("-", "").replace(".", "").isalnum() or len(name) > MAX_NAME_CHARS:
+        raise CaseError(f"name: {show(given)} may contain only letters, digits, '_', '-' and '.' "
+                        f"(at most {MAX_NAME_CHARS} characters)")
     proppant, distribution, size_label = _proppant(data.get("proppant", "ceramic"))
     pressures = _pressures(data.get("closure_pressures", list(DEFAULT_PRESSURES)))
     dem = _dem(data.get("dem", {}))
@@ -230,7 +228,33 @@ def _check_mechanisms(case: Case) -> None:
     """The ``mechanisms:`` section, validated by the plugins that own its parameters (names, units, ranges)."""
     from proppant_wf import mechanisms  # imported here: importing the plugins imports this package (units)
 
+    check_mechanism_shapes(case.mechanisms, "mechanisms")
     mechanisms.resolve(case)
+
+
+def check_mechanism_shapes(section: dict[str, Any], prefix: str, error: type[CaseError] = CaseError) -> None:
+    """The shape of a ``mechanisms:`` mapping, before the plugins read it: names that are plain names, each
+    switch ``true``/``false``/empty or a mapping of parameters, each parameter a number or a short quantity.
+
+    The plugins echo what they refuse in full; checked here, what reaches them is short and of a plain type, so
+    every refusal stays one short line (``prefix`` names the section: ``mechanisms``, ``model.mechanisms``).
+    """
+    from proppant_wf import mechanisms  # see _check_mechanisms
+
+    for name, raw in section.items():
+        if key_text(name) != name:
+            raise error(f"{prefix}.{key_text(name)}: unknown mechanism; allowed: "
+                        f"{', '.join(sorted(mechanisms.registry()))}")
+        if raw is None or isinstance(raw, bool):
+            continue
+        if not isinstance(raw, dict):
+            raise error(f"{prefix}.{name}: must be a mapping of parameters, got {show(raw)}")
+        for key, value in raw.items():
+            if key_text(key) != key:
+                raise error(f"{prefix}.{name}.{key_text(key)}: unknown parameter")
+            short = isinstance(value, str) and len(value) <= units.MAX_QUANTITY_CHARS
+            if not (short or isinstance(value, (int, float))):
+                raise error(f"{prefix}.{name}.{key}: {show(value)} is not a number or a quantity with a unit")
 
 
 # --- sections ---------------------------------------------------------------------------------------
@@ -243,8 +267,8 @@ def _proppant(value: Any) -> tuple[materials.Proppant, materials.SizeDistributio
                                  "poisson_ratio", "apparent_modulus", "stiffness_ratio", "friction",
                                  "density", "crushing_strength"})
     kind = section.get("type", "ceramic")
-    if kind not in (*materials.PROPPANTS, "custom"):
-        raise CaseError(f"proppant.type: {kind!r} is not known; allowed: "
+    if not isinstance(kind, str) or kind not in (*materials.PROPPANTS, "custom"):
+        raise CaseError(f"proppant.type: {show(kind)} is not known; allowed: "
                         f"{', '.join([*materials.PROPPANTS, 'custom'])}")
     base = materials.PROPPANTS.get(kind, materials.PROPPANTS["ceramic"])
     if kind == "custom":
@@ -274,9 +298,10 @@ def _proppant(value: Any) -> tuple[materials.Proppant, materials.SizeDistributio
         return proppant, materials.single_size(d), f"{d * 1e3:.3g} mm"
     if "size_distribution" in section:
         return proppant, _size_distribution(section["size_distribution"]), "custom"
-    sieve = str(section.get("sieve", "20/40"))
-    if sieve not in materials.SIEVES:
-        raise CaseError(f"proppant.sieve: {sieve!r} is not known; allowed: {', '.join(materials.SIEVES)}")
+    sieve = section.get("sieve", "20/40")
+    sieve = str(sieve) if isinstance(sieve, (str, int)) and not isinstance(sieve, bool) else sieve  # `sieve: 100`
+    if not isinstance(sieve, str) or sieve not in materials.SIEVES:
+        raise CaseError(f"proppant.sieve: {show(sieve)} is not known; allowed: {', '.join(materials.SIEVES)}")
     return proppant, materials.sieve_distribution(sieve, kind), sieve
 
 
@@ -311,7 +336,7 @@ def _concentration(value: Any) -> Concentration:
         return Concentration(layers=None, areal_density=rho, coverage=coverage)
     layers = section.get("layers", 1)
     if isinstance(layers, bool) or not isinstance(layers, int) or not 1 <= layers <= 3:
-        raise CaseError(f"concentration.layers: {layers!r} is out of range; allowed integers 1 to 3 "
+        raise CaseError(f"concentration.layers: {show(layers)} is out of range; allowed integers 1 to 3 "
                         "(narrow fractures: one- to three-layer packs)")
     return Concentration(layers=layers, coverage=coverage)
 
@@ -327,8 +352,8 @@ def _rock(value: Any) -> materials.Rock:
         if "youngs_modulus" not in section:
             raise CaseError("rock: name a preset (" + ", ".join(materials.ROCKS) + ") or give youngs_modulus")
         base = dataclasses.replace(materials.ROCKS["sandstone_2h"], name="custom")
-    elif preset not in materials.ROCKS:
-        raise CaseError(f"rock.preset: {preset!r} is not known; allowed: {', '.join(materials.ROCKS)}")
+    elif not isinstance(preset, str) or preset not in materials.ROCKS:
+        raise CaseError(f"rock.preset: {show(preset)} is not known; allowed: {', '.join(materials.ROCKS)}")
     else:
         base = materials.ROCKS[preset]
     changes: dict[str, Any] = {}
@@ -361,7 +386,7 @@ def _pressures(value: Any) -> tuple[float, ...]:
     for i, item in enumerate(value):
         p = _quantity(item, "pressure", f"closure_pressures[{i}]", 0.1e6, 200e6, "MPa")
         if out and p <= out[-1]:
-            raise CaseError(f"closure_pressures[{i}]: {item!r} must be larger than the one before "
+            raise CaseError(f"closure_pressures[{i}]: {show(item)} must be larger than the one before "
                             "(pressures are applied in ascending order)")
         out.append(p)
     return tuple(out)
@@ -374,8 +399,8 @@ def _dem(value: Any) -> DemControls:
     _only(section, "dem", allowed)
     kw: dict[str, Any] = {}
     if "contact_model" in section:
-        if section["contact_model"] not in ("hertz",):
-            raise CaseError(f"dem.contact_model: {section['contact_model']!r} is not available; allowed: hertz")
+        if section["contact_model"] != "hertz":
+            raise CaseError(f"dem.contact_model: {show(section['contact_model'])} is not available; allowed: hertz")
         kw["contact_model"] = section["contact_model"]
     for key, lo, hi in (("restitution", 0.05, 0.95), ("density_scale", 1.0, 1e4), ("timestep_fraction", 0.01, 0.3),
                         ("force_tolerance", 1e-4, 0.05), ("kinetic_energy_tolerance", 1e-14, 1e-4)):
@@ -403,13 +428,16 @@ def _coupling(value: Any) -> Coupling:
     if isinstance(value, bool):
         value = {"enabled": value}
     section = _mapping(value, "coupling")
+    if "python" in section:  # it named the rock stage's interpreter: a shared case file must not choose a program
+        raise CaseError(f"coupling.python: {show(section['python'])} is not allowed: a case file cannot choose a "
+                        f"program to run; set {ROCK_PYTHON_ENV} to the Python with dolfinx instead")
     allowed = {f.name for f in dataclasses.fields(Coupling)}
     _only(section, "coupling", allowed)
     kw: dict[str, Any] = {}
     for key in ("enabled", "acceleration"):
         if key in section:
             if not isinstance(section[key], bool):
-                raise CaseError(f"coupling.{key}: {section[key]!r} must be true or false")
+                raise CaseError(f"coupling.{key}: {show(section[key])} must be true or false")
             kw[key] = section[key]
     if "tolerance" in section:
         kw["tolerance"] = _quantity(section["tolerance"], "length", "coupling.tolerance", 1e-9, 1e-5, "um")
@@ -419,26 +447,23 @@ def _coupling(value: Any) -> Coupling:
         cells = section["cells"]
         if (not isinstance(cells, list) or len(cells) != 3
                 or any(isinstance(c, bool) or not isinstance(c, int) or not 2 <= c <= 200 for c in cells)):
-            raise CaseError(f"coupling.cells: {cells!r} must be three integers nx, ny, nz from 2 to 200 "
+            raise CaseError(f"coupling.cells: {show(cells)} must be three integers nx, ny, nz from 2 to 200 "
                             "(or 'auto': the paper's 1/3 mm cells)")
         kw["cells"] = tuple(cells)
     for key, lo, hi in (("grading", 1.0, 20.0), ("patch_cells", 0.5, 6.0), ("relaxation", 0.1, 1.0)):
         if key in section:
             kw[key] = _number(section[key], f"coupling.{key}", lo, hi)
     if "support" in section:
-        if section["support"] not in SUPPORTS:
-            raise CaseError(f"coupling.support: {section['support']!r} is not known; allowed: {', '.join(SUPPORTS)}")
+        if not isinstance(section["support"], str) or section["support"] not in SUPPORTS:
+            raise CaseError(f"coupling.support: {show(section['support'])} is not known; "
+                            f"allowed: {', '.join(SUPPORTS)}")
         kw["support"] = section["support"]
     if "rigid_reference" in section:
         ref = section["rigid_reference"]
-        ref = {True: "yes", False: "no"}.get(ref, ref)
-        if ref not in ("auto", "yes", "no"):
-            raise CaseError(f"coupling.rigid_reference: {section['rigid_reference']!r} must be auto, true or false")
+        ref = {True: "yes", False: "no"}.get(ref, ref) if isinstance(ref, bool) else ref
+        if not isinstance(ref, str) or ref not in ("auto", "yes", "no"):
+            raise CaseError(f"coupling.rigid_reference: {show(section['rigid_reference'])} must be auto, true or false")
         kw["rigid_reference"] = ref
-    if "python" in section and section["python"] is not None:
-        if not isinstance(section["python"], str) or not section["python"].strip():
-            raise CaseError(f"coupling.python: {section['python']!r} must be the path of a Python interpreter")
-        kw["python"] = section["python"]
     return dataclasses.replace(Coupling(), **kw)
 
 
@@ -460,7 +485,7 @@ def _flow(value: Any) -> Flow:
         dirs = section["directions"]
         if (not isinstance(dirs, list) or not dirs or len(set(map(repr, dirs))) != len(dirs)
                 or any(not isinstance(d, str) or d not in FLOW_DIRECTIONS for d in dirs)):
-            raise CaseError(f"flow.directions: {dirs!r} must be a list of 'x' and/or 'y' (along the fracture), "
+            raise CaseError(f"flow.directions: {show(dirs)} must be a list of 'x' and/or 'y' (along the fracture), "
                             "each once")
         kw["directions"] = tuple(dirs)
     if "dtype" in section:
@@ -484,18 +509,13 @@ def _flow(value: Any) -> Flow:
 # --- field checks --------------------------------------------------------------------------------------
 
 def _mapping(value: Any, field_name: str) -> dict[str, Any]:
-    if value is None:
-        return {}
-    if not isinstance(value, dict):
-        raise CaseError(f"{field_name}: must be a mapping of fields, got {value!r}")
-    return value
+    return loading.mapping(value, field_name)
 
 
 def _only(section: dict[str, Any], field_name: str, allowed: set[str]) -> None:
-    unknown = set(section) - allowed
-    if unknown:
-        key = sorted(unknown)[0]
-        raise CaseError(f"{field_name}.{key}: unknown field; allowed: {', '.join(sorted(allowed))}")
+    key = loading.unknown_key(section, allowed)
+    if key is not None:
+        raise CaseError(f"{field_name}.{key}: unknown field; allowed: {loading.allowed_text(allowed, key)}")
 
 
 def check_range(value_si: float, field: str, lo: float, hi: float, unit: str | None = None,
@@ -512,7 +532,7 @@ def check_range(value_si: float, field: str, lo: float, hi: float, unit: str | N
         return value_si
     if given is None:
         given = units.format_quantity(value_si, unit, dimension) if unit and dimension else value_si
-    raise CaseError(f"{field}: {given!r} is out of range; allowed {_bound(lo, unit, dimension)} to "
+    raise CaseError(f"{field}: {show(given)} is out of range; allowed {_bound(lo, unit, dimension)} to "
                     f"{_bound(hi, unit, dimension)}")
 
 
@@ -532,25 +552,25 @@ def _quantity(value: Any, dimension: str, field_name: str, lo: float, hi: float,
 
 def _number(value: Any, field_name: str, lo: float, hi: float) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise CaseError(f"{field_name}: {value!r} is not a number; allowed {_bound(lo)} to {_bound(hi)}")
+        raise CaseError(f"{field_name}: {show(value)} is not a number; allowed {_bound(lo)} to {_bound(hi)}")
     return float(check_range(value, field_name, lo, hi))
 
 
 def _integer(value: Any, field_name: str, lo: int, hi: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise CaseError(f"{field_name}: {value!r} is not an integer; allowed integers {lo} to {hi}")
+        raise CaseError(f"{field_name}: {show(value)} is not an integer; allowed integers {lo} to {hi}")
     return int(check_range(value, field_name, lo, hi))
 
 
 def _flag(value: Any, field_name: str) -> bool:
     if not isinstance(value, bool):
-        raise CaseError(f"{field_name}: {value!r} must be true or false")
+        raise CaseError(f"{field_name}: {show(value)} must be true or false")
     return value
 
 
 def _choice(value: Any, field_name: str, allowed: tuple[str, ...]) -> str:
     if not isinstance(value, str) or value not in allowed:
-        raise CaseError(f"{field_name}: {value!r} is not known; allowed: {', '.join(allowed)}")
+        raise CaseError(f"{field_name}: {show(value)} is not known; allowed: {', '.join(allowed)}")
     return value
 
 

@@ -12,25 +12,26 @@ import copy
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from proppant_wf.case.loading import load_yaml, show
 from proppant_wf.errors import CaseError
 
 
-def load_base(base: Any, folder: Path, error: type[CaseError] = CaseError) -> dict[str, Any]:
+def load_base(base: Any, folder: Path, error: type[CaseError] = CaseError, field: str = "base") -> dict[str, Any]:
     """The case mapping of a ``base:`` entry (a copy; ``{}`` for none); a file is read relative to ``folder``.
 
-    A file that cannot be read, is not YAML or holds no mapping raises ``error`` (one line naming ``base``).
+    A file that cannot be read, is not UTF-8 or YAML, or holds no mapping raises ``error`` (one line naming
+    ``field`` and the file); so does an entry that is neither a mapping nor a path.
     """
     if base is None:
         return {}
     if isinstance(base, dict):
         return copy.deepcopy(base)
-    path = (Path(folder) / str(base)).resolve()
-    try:
-        loaded = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise error(f"base: case file {str(base)!r} cannot be read ({exc})") from None
+    if not isinstance(base, str) or not base.strip():
+        raise error(f"{field}: {show(base)} must be a case mapping or the path of a case file")
+    path = Path(folder) / base
+    loaded = load_yaml(path, f"{field}: case file {show(base)}", error)
+    if loaded is None:
+        return {}
     if not isinstance(loaded, dict):
-        raise error(f"base: {str(base)!r} is not a case mapping")
+        raise error(f"{field}: {show(base)} is not a case mapping (it holds a {type(loaded).__name__})")
     return loaded

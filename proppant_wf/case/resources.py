@@ -21,7 +21,9 @@
 :func:`refusal` compares each solver's memory (they run one at a time) with the machine's (``MemTotal`` of
 ``/proc/meminfo``, else :data:`MEMORY_FALLBACK`; the environment variable :data:`MEMORY_ENV` sets it instead, in
 GiB, e.g. to check a sweep on a login node for larger compute nodes) and the counts with the stated limits
-:data:`MAX_GRAINS` and :data:`MAX_WALL_TRIANGLES`, and returns the one line that refuses the case, or ``None``.
+:data:`MAX_GRAINS` and :data:`MAX_WALL_TRIANGLES` (which :data:`MAX_GRAINS_ENV` and :data:`MAX_WALL_TRIANGLES_ENV`
+raise for a user who means it), and returns the one line that refuses the case, or ``None``. ``PWF_MEMORY_GB``
+raises the memory limit the same way: every limit is stated in the refusal, with the variable that raises it.
 The estimates are orders of magnitude that err high; they catch a case that cannot run, not one that runs
 slowly.
 """
@@ -42,6 +44,10 @@ MAX_GRAINS = 1_000_000
 #: Wall triangles of the two plate meshes together: LIGGGHTS builds neighbour lists over every triangle of a
 #: mesh wall and the chain writes each step's plates as ASCII STL (about 250 bytes a triangle).
 MAX_WALL_TRIANGLES = 1_000_000
+#: Environment variables that raise (or lower) :data:`MAX_GRAINS` and :data:`MAX_WALL_TRIANGLES` for a user
+#: who means it (a run of days on a large node): the limits are stated, not hidden.
+MAX_GRAINS_ENV = "PWF_MAX_GRAINS"
+MAX_WALL_TRIANGLES_ENV = "PWF_MAX_WALL_TRIANGLES"
 #: The machine's memory when ``/proc/meminfo`` cannot be read (bytes).
 MEMORY_FALLBACK = 24 * 2**30
 #: Environment variable that states the memory to check against, in GiB (instead of this machine's).
@@ -183,8 +189,13 @@ def _plates(case: Demand) -> str:
 
 
 def _count_refusal(case: Demand, est: Estimate) -> str | None:
-    """Grain count and wall triangles against their stated limits."""
-    if est.grains > MAX_GRAINS:
+    """Grain count and wall triangles against their stated limits (:func:`stated_limit`)."""
+    try:
+        max_grains = stated_limit(MAX_GRAINS_ENV, MAX_GRAINS)
+        max_triangles = stated_limit(MAX_WALL_TRIANGLES_ENV, MAX_WALL_TRIANGLES)
+    except ValueError as exc:
+        return str(exc)
+    if est.grains > max_grains:
         dist = case.size_distribution
         if case.areal_density is not None:
             field = "concentration.areal_density"
@@ -192,15 +203,30 @@ def _count_refusal(case: Demand, est: Estimate) -> str | None:
         else:
             field, given = "concentration.layers", f"{case.layers} layer(s)"
         return (f"{field}: {given} of {dist.d_min * 1e3:.3g}-{dist.d_max * 1e3:.3g} mm grains on {_plates(case)} "
-                f"is ~{est.grains:,} grains; the limit is {MAX_GRAINS:,} (proppant_wf.case.resources.MAX_GRAINS)")
-    if est.wall_triangles > MAX_WALL_TRIANGLES:
+                f"is ~{est.grains:,} grains; the limit is {max_grains:,} ({MAX_GRAINS_ENV} raises it)")
+    if est.wall_triangles > max_triangles:
         flat = est.wall_triangles == 4 * case.plate_cells**2
         field = "dem.plate_cells" if flat else "coupling.enabled"
         what = f"{case.plate_cells} x {case.plate_cells} cells a plate" if flat else \
             f"the deformed faces of ~{est.face_grains:,} grains a face on {_plates(case)}"
         return (f"{field}: {what} need ~{est.wall_triangles:,} wall triangles; the limit is "
-                f"{MAX_WALL_TRIANGLES:,} (proppant_wf.case.resources.MAX_WALL_TRIANGLES)")
+                f"{max_triangles:,} ({MAX_WALL_TRIANGLES_ENV} raises it)")
     return None
+
+
+def stated_limit(env: str, default: int) -> int:
+    """The count limit the environment variable ``env`` states (a positive integer, ``1e7`` allowed), else
+    ``default``; :class:`ValueError` (one line naming the variable) for one that is not a count."""
+    stated = os.environ.get(env)
+    if not stated:
+        return default
+    try:
+        value = float(stated)
+    except ValueError:
+        value = float("nan")
+    if not 1 <= value < 1e15 or value != int(value):
+        raise ValueError(f"{env}: {stated[:40]!r} is not a count; give a positive integer, e.g. 5000000")
+    return int(value)
 
 
 def _memory_refusal(case: Demand, est: Estimate) -> str | None:

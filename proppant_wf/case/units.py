@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 import re
 
+from proppant_wf.case.loading import show
+
 PSI = 6894.757293168361  # Pa
 LBM = 0.45359237  # kg
 FOOT = 0.3048  # m
@@ -45,6 +47,8 @@ UNITS: dict[str, dict[str, float]] = {
     },
 }
 
+#: Longest string read as a quantity (``"41.4 MPa"``; the longest unit spelling is a dozen characters).
+MAX_QUANTITY_CHARS = 60
 _QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([^\s\d].*?)?\s*$")
 
 
@@ -58,16 +62,15 @@ def parse(value: object, dimension: str, field: str) -> float:
     Bare numbers are refused for dimensional quantities: a case file must say its units.
     """
     units = UNITS[dimension]
-    if isinstance(value, bool) or value is None:
-        raise UnitError(f"{field}: {value!r} is not a quantity; give a number with a unit ({_examples(dimension)})")
-    if isinstance(value, (int, float)):
-        raise UnitError(f"{field}: {value!r} has no unit; write it with one ({_examples(dimension)})")
-    match = _QUANTITY.match(str(value))
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        raise UnitError(f"{field}: {show(value)} has no unit; write it with one ({_examples(dimension)})")
+    # only a short string can be a quantity: the pattern's lazy unit group is quadratic in a long one
+    match = _QUANTITY.match(value) if isinstance(value, str) and len(value) <= MAX_QUANTITY_CHARS else None
     if not match or not match.group(2):
-        raise UnitError(f"{field}: {value!r} is not a quantity; give a number with a unit ({_examples(dimension)})")
+        raise UnitError(f"{field}: {show(value)} is not a quantity; give a number with a unit ({_examples(dimension)})")
     number, unit = float(match.group(1)), match.group(2).replace(" ", "").replace("²", "2").replace("³", "3")
     if unit not in units:
-        raise UnitError(f"{field}: unit {match.group(2)!r} is not a {dimension.replace('_', ' ')} unit; "
+        raise UnitError(f"{field}: unit {show(match.group(2))} is not a {dimension.replace('_', ' ')} unit; "
                         f"use one of {', '.join(units)}")
     return number * units[unit]
 

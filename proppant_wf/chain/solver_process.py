@@ -4,22 +4,45 @@
 mpirun's ranks, a re-executed interpreter), waits up to a timeout, kills the whole group on a timeout or a
 ``KeyboardInterrupt`` (no orphaned solver keeps a core), checks that the solver wrote what it must, and
 raises the caller's :class:`~proppant_wf.errors.SolverError` kind naming the solver's log, with its last lines.
+
+No solver outlives the ``pwf`` that started it, however ``pwf`` ends:
+
+* interrupted (Ctrl-C, ``kill``, a scheduler's SIGTERM): :func:`ending_solvers_on_signals` installs SIGINT and
+  SIGTERM handlers that kill the process group of every solver still running (:func:`stop_all`; the runs are
+  tracked while they last, from any thread) and then end ``pwf`` (``KeyboardInterrupt``, exit status 143);
+* killed outright (``kill -9``, the OOM killer), when no handler runs: on Linux each solver is started with a
+  parent-death signal (``prctl(PR_SET_PDEATHSIG, SIGKILL)`` in the child before it executes the solver,
+  :func:`child_options`), so the kernel kills it as soon as its parent is gone. The signal follows the thread
+  that started the child; each runner waits on its child in that thread, so the child ends first.
+
+The parent-death signal reaches the direct child only: a solver's own children (mpirun's ranks) end with it
+when they watch it, as mpirun's daemons do.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import functools
 import os
 import signal
 import subprocess
+import sys
+import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from proppant_wf.errors import SolverError, log_tail  # log_tail: re-exported, the runner's callers use it
 
-__all__ = ["SolverRun", "run_solver", "kill_group", "log_tail"]
+__all__ = ["SolverRun", "run_solver", "kill_group", "log_tail", "child_options", "tracked", "stop_all",
+           "ending_solvers_on_signals"]
+
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+_LIVE: set[subprocess.Popen] = set()  # the solvers running now, from every thread (stop_all ends them)
+_LIVE_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -32,6 +55,82 @@ class SolverRun:
     """Its stdout and stderr (the screen file's text when it had one)."""
 
 
+@functools.cache
+def _prctl() -> Callable[..., int] | None:
+    """libc's ``prctl`` (Linux), looked up once in the parent: the child only calls it."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+def child_options() -> dict[str, Any]:
+    """``Popen`` keywords for a solver process: its own session and process group, and on Linux a parent-death
+    signal (SIGKILL when the thread that started it ends, e.g. ``pwf`` killed with -9).
+
+    If the parent died between the fork and the ``prctl`` (the signal would then never come), the child kills
+    itself before it executes the solver.
+    """
+    prctl = _prctl()
+    if prctl is None:
+        return {"start_new_session": True}
+    parent = os.getpid()
+
+    def die_with_parent() -> None:  # runs in the child between fork and exec: no locks, no imports
+        prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL))
+        if os.getppid() != parent:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    return {"start_new_session": True, "preexec_fn": die_with_parent}
+
+
+@contextlib.contextmanager
+def tracked(proc: subprocess.Popen) -> Iterator[subprocess.Popen]:
+    """Count ``proc`` among the running solvers while the block lasts (:func:`stop_all` kills it)."""
+    with _LIVE_LOCK:
+        _LIVE.add(proc)
+    try:
+        yield proc
+    finally:
+        with _LIVE_LOCK:
+            _LIVE.discard(proc)
+
+
+def stop_all() -> int:
+    """Kill the process group of every solver that is running now; return how many there were."""
+    with _LIVE_LOCK:
+        procs = list(_LIVE)
+    for proc in procs:
+        kill_group(proc)
+    return len(procs)
+
+
+def _end_on_signal(signum: int, frame: Any) -> None:
+    """SIGINT/SIGTERM: kill the running solvers first, then end ``pwf`` as the signal would have."""
+    stop_all()
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
+    raise SystemExit(128 + signum)
+
+
+@contextlib.contextmanager
+def ending_solvers_on_signals() -> Iterator[None]:
+    """While the block runs, SIGINT and SIGTERM kill the running solvers before they end this process.
+
+    Handlers can be set in the main thread only; elsewhere (a worker thread, a notebook's kernel thread) this
+    does nothing. The previous handlers come back afterwards, so an in-process caller keeps its own.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.signal(sig, _end_on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def kill_group(proc: subprocess.Popen) -> None:
@@ -66,10 +165,12 @@ def run_solver(cmd: Sequence[str], *, error: type[SolverError], log: Path, solve
         try:
             proc = subprocess.Popen(list(cmd), cwd=cwd, env=None if env is None else dict(env), text=True,
                                     stdout=out if out is not None else subprocess.PIPE, stderr=subprocess.STDOUT,
-                                    start_new_session=True)
-        except OSError as exc:
-            raise error(f"{name}: cannot start {cmd[0]!r} ({exc.strerror}){_sep(hint)}", solver=name) from exc
-        captured, timed_out = _wait(proc, timeout)
+                                    **child_options())
+        except (OSError, subprocess.SubprocessError) as exc:  # SubprocessError: the pre-exec step failed
+            why = getattr(exc, "strerror", None) or str(exc)
+            raise error(f"{name}: cannot start {cmd[0]!r} ({why}){_sep(hint)}", solver=name) from exc
+        with tracked(proc):
+            captured, timed_out = _wait(proc, timeout)
     seconds = time.perf_counter() - clock
     output = screen.read_text(errors="replace") if screen is not None else captured
     reasons = [f"ran past {timeout} s and was killed"] if timed_out else _failures(proc.returncode, output,

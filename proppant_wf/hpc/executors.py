@@ -25,6 +25,7 @@ import numpy as np
 import yaml
 
 from proppant_wf.case import CaseError
+from proppant_wf.hpc import batch
 from proppant_wf.hpc.sweep import Sweep
 from proppant_wf.hpc.task import run_task
 from proppant_wf.workflow.workspace import atomic_write_text
@@ -110,38 +111,21 @@ def write_table(rows: list[dict[str, object]], path: Path) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
-_SLURM_FIELDS = {
-    "partition": re.compile(r"^[A-Za-z0-9_.-]+$"),
-    "account": re.compile(r"^[A-Za-z0-9_.-]+$"),
-    "time": re.compile(r"^(\d+-)?\d+(:\d{2}){0,2}$"),
-    "memory": re.compile(r"^\d+[KMGT]?$"),
-}
-_SAFE_PATH = re.compile(r"^[A-Za-z0-9_./+-]+$")
+_SAFE_PATH = re.compile(r"[A-Za-z0-9_./+-]+")  # matched whole (fullmatch): no newline can follow a path
 
 
 class BatchScript:
     """A job-array script for a batch scheduler, rendered from ``templates/<scheduler>/array.sh.j2``.
 
-    Every string that reaches the script is checked against a strict pattern first, so nothing from a
-    sweep file is ever executed by a shell.
+    Every string that reaches the script is matched whole against a strict pattern first
+    (:func:`proppant_wf.hpc.batch.check_batch`), so nothing from a sweep file is ever executed by a shell or
+    adds a line to the script.
     """
 
-    scheduler = "batch"
+    scheduler = "slurm"
 
     def __init__(self, settings: dict[str, object] | None = None) -> None:
-        settings = dict(settings or {})
-        for key, value in settings.items():
-            if key == "cpus":
-                if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 1024:
-                    raise CaseError(f"{self.scheduler}.cpus: {value!r} is out of range; allowed integers 1 to 1024")
-            elif key in _SLURM_FIELDS:
-                if value is not None and not _SLURM_FIELDS[key].match(str(value)):
-                    raise CaseError(f"{self.scheduler}.{key}: {value!r} is not allowed "
-                                    f"(pattern {_SLURM_FIELDS[key].pattern})")
-            else:
-                raise CaseError(f"{self.scheduler}.{key}: unknown field; "
-                                "allowed: account, cpus, memory, partition, time")
-        self.settings = settings
+        self.settings = batch.check_batch(self.scheduler, settings)
 
     def render(self, root: Path, point_dirs: list[Path]) -> Path:
         """Write the array script and its points list under ``root/<scheduler>/``; return the script.
@@ -150,7 +134,7 @@ class BatchScript:
         array 0..n-1 over just those (PBS's ``-J`` takes only ranges).
         """
         for path in [root, *point_dirs, Path(sys.executable)]:
-            if not _SAFE_PATH.match(str(path)):
+            if not _SAFE_PATH.fullmatch(str(path)):
                 raise CaseError(f"path {str(path)!r}: only letters, digits and _ . / + - may reach a batch script")
         # one folder per submission: a pending array keeps reading its own points list
         base = root / self.scheduler
@@ -165,7 +149,7 @@ class BatchScript:
             name=json.loads((root / "sweep.json").read_text())["name"], root=str(root), python=sys.executable,
             folder=str(folder), script=str(path), array=f"0-{len(point_dirs) - 1}" if len(point_dirs) > 1 else "0",
             cpus=self.settings.get("cpus", 1),
-            partition=self.settings.get("partition"), time=self.settings.get("time"),
+            partition=self.settings.get("partition") or self.settings.get("queue"), time=self.settings.get("time"),
             memory=self.settings.get("memory"), account=self.settings.get("account"))
         atomic_write_text(path, script)
         return path

@@ -22,20 +22,25 @@ from __future__ import annotations
 
 import copy
 import itertools
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from proppant_wf.case import CaseError, from_dict, units
+from proppant_wf.case import MAX_NAME_CHARS, CaseError, from_dict, loading, units
 from proppant_wf.case.base import load_base
+from proppant_wf.case.loading import show
+from proppant_wf.hpc import batch
 from proppant_wf.workflow.workspace import data_hash
 
-_SAFE = re.compile(r"^[A-Za-z0-9_.-]+$")
-_FIELD = re.compile(r"^[a-z_]+(\.[a-z_]+)*$")
+_SAFE = re.compile(r"[A-Za-z0-9_.-]{1,60}")  # matched whole: one folder name under runs/
+_FIELD = re.compile(r"[a-z_]+(\.[a-z_]+)*")  # matched whole: no newline after the field path
+_SECTIONS = {"name", "base", "grid", "design", "slurm", "pbs", "local"}
+#: Most points a sweep may expand to: each is a full solver run, and each is validated before any starts.
+MAX_POINTS = 10_000
 
 
 @dataclass(frozen=True)
@@ -54,25 +59,21 @@ class Sweep:
     name: str
     path: Path
     points: tuple[Point, ...]
-    settings: dict[str, Any]  # executor sections (slurm, pbs, local) as written
+    settings: dict[str, Any]  # executor sections (slurm, pbs, local), checked (proppant_wf.hpc.batch)
 
 
 def load(path: str | Path) -> Sweep:
-    """Read, expand and validate a sweep file."""
+    """Read, expand and validate a sweep file: every section, then every point as a whole case."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise CaseError(f"sweep file {str(path)!r}: cannot be read ({exc})") from None
+    data = loading.load_yaml(path, f"sweep file {show(str(path), 200)}") or {}
     if not isinstance(data, dict):
-        raise CaseError(f"sweep file {str(path)!r}: must be a mapping")
-    unknown = set(data) - {"name", "base", "grid", "design", "slurm", "pbs", "local"}
-    if unknown:
-        raise CaseError(f"{sorted(unknown)[0]}: unknown sweep section; "
-                        "allowed: name, base, grid, design, slurm, pbs, local")
-    name = str(data.get("name", path.stem))
-    if not _SAFE.match(name):
-        raise CaseError(f"name: {name!r} may contain only letters, digits, '_', '-' and '.'")
+        raise CaseError(f"sweep file {show(str(path), 200)}: must be a mapping")
+    key = loading.unknown_key(data, _SECTIONS)
+    if key is not None:
+        raise CaseError(f"{key}: unknown sweep section; allowed: name, base, grid, design, slurm, pbs, local")
+    name = _name(data.get("name", path.stem))
+    settings = {"slurm": batch.check_batch("slurm", data.get("slurm")),
+                "pbs": batch.check_batch("pbs", data.get("pbs")), "local": batch.check_local(data.get("local"))}
     base = load_base(data.get("base"), path.parent)
     if ("grid" in data) == ("design" in data):
         raise CaseError("grid: give exactly one of grid or design")
@@ -83,45 +84,81 @@ def load(path: str | Path) -> Sweep:
         for field_path, value in values.items():
             _set(case_data, field_path, value)
         label = "-".join(_short(f, v) for f, v in values.items())
-        point_name = f"{name}-{index:03d}" + (f"-{label}" if label else "")
+        # cut to the longest case name: it names the point's folder (names of before stay as they were)
+        point_name = (f"{name}-{index:03d}" + (f"-{label}" if label else ""))[:MAX_NAME_CHARS]
         case_data["name"] = point_name
         try:
             from_dict(copy.deepcopy(case_data))
         except CaseError as exc:
-            raise CaseError(f"point {index} ({', '.join(f'{k}={v}' for k, v in values.items())}): {exc}") from None
+            raise CaseError(f"point {index} ({describe(values, 50)}): {exc}") from None
         points.append(Point(index, point_name, values, case_data, data_hash(case_data)[:12]))
-    return Sweep(name, path, tuple(points), {k: data.get(k, {}) or {} for k in ("slurm", "pbs", "local")})
+    return Sweep(name, path, tuple(points), settings)
+
+
+def describe(values: dict[str, Any], limit: int = 100) -> str:
+    """A point's values as one short line: ``rock.youngs_modulus=1 GPa, concentration.layers=2``.
+
+    A value that is not a short printable string is shown as :func:`~proppant_wf.case.loading.show` does
+    (quoted, newlines escaped), so a value can never split a point's line or a message in two.
+    """
+    text = ", ".join(f"{k}={_value_text(v)}" for k, v in values.items())  # keys: checked field paths
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _value_text(value: Any) -> str:
+    if isinstance(value, str) and value.isprintable() and len(value) <= 30:
+        return value
+    return show(value, 24)  # a long value is echoed at more length by the refusal that follows
+
+
+def _name(value: Any) -> str:
+    """The sweep's name: one folder name under ``runs/`` (letters, digits, _ - .), never ``.`` or ``..``."""
+    name = str(value) if isinstance(value, (str, int)) and not isinstance(value, bool) else ""
+    if not _SAFE.fullmatch(name):
+        raise CaseError(f"name: {show(value)} may contain only letters, digits, '_', '-' and '.' "
+                        "(at most 60 characters)")
+    if not name.strip("."):  # '.' and '..' name the current and the parent folder, not a sweep folder
+        raise CaseError(f"name: {name!r} is not a folder of its own; name the sweep with letters or digits")
+    return name
 
 
 def _grid(grid: Any) -> list[dict[str, Any]]:
+    """Every combination of the grid's value lists (at most :data:`MAX_POINTS`)."""
     if not isinstance(grid, dict) or not grid:
         raise CaseError("grid: must map case fields (e.g. rock.youngs_modulus) to lists of values")
     for key, values in grid.items():
-        _check_field(f"grid.{key}", key)
+        _check_field(f"grid.{loading.key_text(key)}", key)
         if not isinstance(values, list) or not values:
             raise CaseError(f"grid.{key}: must be a non-empty list of values")
+    count = math.prod(len(v) for v in grid.values())
+    if count > MAX_POINTS:
+        raise CaseError(f"grid: {count:,} combinations; a sweep may have at most {MAX_POINTS:,} points")
     keys = list(grid)
     return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*(grid[k] for k in keys))]
 
 
 def _design(design: Any) -> list[dict[str, Any]]:
+    """A seeded Latin hypercube of ``count`` points within ``bounds``."""
     if not isinstance(design, dict):
         raise CaseError("design: must be a mapping with method, count, seed and bounds")
+    key = loading.unknown_key(design, {"method", "count", "seed", "bounds"})
+    if key is not None:
+        raise CaseError(f"design.{key}: unknown field; allowed: bounds, count, method, seed")
     method = design.get("method", "latin_hypercube")
     if method != "latin_hypercube":
-        raise CaseError(f"design.method: {method!r} is not known; allowed: latin_hypercube")
+        raise CaseError(f"design.method: {show(method)} is not known; allowed: latin_hypercube")
     count = design.get("count")
-    if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= 100_000:
-        raise CaseError(f"design.count: {count!r} is out of range; allowed integers 1 to 100000")
+    if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= MAX_POINTS:
+        raise CaseError(f"design.count: {show(count)} is out of range; allowed integers 1 to {MAX_POINTS}")
     seed = design.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise CaseError(f"design.seed: {seed!r} must be a non-negative integer")
+        raise CaseError(f"design.seed: {show(seed)} must be a non-negative integer")
     bounds = design.get("bounds")
     if not isinstance(bounds, dict) or not bounds:
         raise CaseError("design.bounds: must map case fields to [low, high] with units")
     ranges = []
     for key, pair in bounds.items():
-        _check_field(f"design.bounds.{key}", key)
+        _check_field(f"design.bounds.{loading.key_text(key)}", key)
         if not isinstance(pair, list) or len(pair) != 2:
             raise CaseError(f"design.bounds.{key}: must be [low, high]")
         ranges.append((key, *_bound_pair(f"design.bounds.{key}", pair)))
@@ -140,34 +177,49 @@ def _design(design: Any) -> list[dict[str, Any]]:
 
 
 def _bound_pair(field_name: str, pair: list[Any]) -> tuple[float, float, str | None, str | None]:
+    """``[low, high]``: two numbers, or two quantities of one dimension; finite, low below high."""
     if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pair):
         lo, hi, unit, dim = float(pair[0]), float(pair[1]), None, None
     else:
-        unit = str(pair[0]).split(maxsplit=1)[-1].strip()
+        words = str(pair[0]).split(maxsplit=1) if isinstance(pair[0], str) else []
+        unit = words[-1].strip() if words else ""
         dim = next((d for d, table in units.UNITS.items() if unit in table), None)
         if dim is None:
-            raise CaseError(f"{field_name}: unit {unit!r} is not known")
+            raise CaseError(f"{field_name}: unit {show(unit)} is not known")
         try:
             lo, hi = (units.parse(v, dim, field_name) for v in pair)
         except units.UnitError as exc:
             raise CaseError(str(exc)) from None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise CaseError(f"{field_name}: {show(pair)} must be finite")
     if not lo < hi:
-        raise CaseError(f"{field_name}: low {pair[0]!r} must be below high {pair[1]!r}")
+        raise CaseError(f"{field_name}: low {show(pair[0])} must be below high {show(pair[1])}")
     return lo, hi, unit, dim
 
 
-def _check_field(label: str, key: str) -> None:
-    if not _FIELD.match(key):
+def _check_field(label: str, key: Any) -> None:
+    """A swept field: a case field path, lower-case names joined by dots (at most 60 characters)."""
+    if not isinstance(key, str) or len(key) > 60 or not _FIELD.fullmatch(key):
         raise CaseError(f"{label}: not a case field path (lower-case names joined by '.')")
 
 
 def _set(data: dict[str, Any], dotted: str, value: Any) -> None:
+    """Set the field ``dotted`` (``rock.youngs_modulus``) of a case mapping, making its sections as needed.
+
+    A section written as a preset (``rock: sandstone_2h``, ``proppant: ceramic``) or a switch (``coupling:
+    false``) becomes the mapping it stands for; one that is a list or any other value has no fields to set.
+    """
     *parents, leaf = dotted.split(".")
     node = data
-    for part in parents:
+    for depth, part in enumerate(parents):
         child = node.get(part)
-        if isinstance(child, str):  # a preset written as a string: turn it into a mapping
+        if isinstance(child, str) and part in ("rock", "proppant") and depth == 0:
             child = {"preset": child} if part == "rock" else {"type": child}
+        elif isinstance(child, bool) and part == "coupling" and depth == 0:
+            child = {"enabled": child}
+        elif child is not None and not isinstance(child, dict):
+            where = ".".join(parents[:depth + 1])
+            raise CaseError(f"grid.{dotted}: {where} is {show(child, 40)}, not a section with fields")
         node[part] = child = dict(child or {})
         node = child
     node[leaf] = value
@@ -175,5 +227,5 @@ def _set(data: dict[str, Any], dotted: str, value: Any) -> None:
 
 def _short(field_path: str, value: Any) -> str:
     leaf = field_path.split(".")[-1]
-    text = re.sub(r"[^A-Za-z0-9.]+", "", str(value))
+    text = re.sub(r"[^A-Za-z0-9.]+", "", show(value, 200) if not isinstance(value, str) else value[:200])
     return f"{leaf}{text}"[:40]

@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from proppant_wf.chain import solver_process
 from proppant_wf.workflow.workspace import atomic_write_text
 
 
@@ -40,11 +41,21 @@ def run_task(point_dir: Path) -> int:
     with open(point_dir / "task.log", "a") as log:
         log.write(f"--- task started {time.strftime('%Y-%m-%dT%H:%M:%S')}\n")
         log.flush()
-        proc = subprocess.run(run_command(point_dir), stdout=log, stderr=subprocess.STDOUT, check=False)
-    atomic_write_text(status, json.dumps({"returncode": proc.returncode, "started": started,
+        # like a solver: its own process group, ended with the task (a signal, or the task killed outright)
+        proc = subprocess.Popen(run_command(point_dir), stdout=log, stderr=subprocess.STDOUT,
+                                **solver_process.child_options())
+        with solver_process.tracked(proc):
+            try:
+                returncode = proc.wait()
+            except BaseException:
+                solver_process.kill_group(proc)
+                proc.wait()
+                raise
+    atomic_write_text(status, json.dumps({"returncode": returncode, "started": started,
                                           "finished": time.time()}))
-    return proc.returncode
+    return returncode
 
 
 if __name__ == "__main__":
-    sys.exit(run_task(Path(sys.argv[1])))
+    with solver_process.ending_solvers_on_signals():  # scancel's SIGTERM ends the point's pwf run too
+        sys.exit(run_task(Path(sys.argv[1])))
