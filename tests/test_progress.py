@@ -42,3 +42,29 @@ def test_the_dem_hold_progress_reads_the_servo_history():
     message = pick("124000 78.9 0.000708228 1.2e-09 0.0031 2.5e-05")
     assert message == "dem: step 124000, force error 3.10e-03 (tolerance 1e-02), kinetic ratio 2.50e-05, " \
                       "plate at 0.7082 mm"
+
+
+def test_live_lines_are_redrawn_on_a_terminal_and_kept_in_a_log():
+    import io
+
+    from proppant_wf.workflow.pipeline import Progress
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    tty = Terminal()
+    progress = Progress(stream=tty)
+    progress.live("lbm: x step 100")
+    progress.live("lbm: x step 200")
+    progress.note("done")
+    text = tty.getvalue()
+    assert text.count("\r\033[K") == 3 and text.endswith("   done\n") and "\n" not in text.split("done")[0]
+    log = io.StringIO()
+    progress = Progress(stream=log)
+    progress.live("lbm: x step 100")
+    progress.live("lbm: x step 200")
+    assert log.getvalue().count("\n") == 2 and "\r" not in log.getvalue()
+    quiet = io.StringIO()
+    Progress(quiet=True, stream=quiet).live("lbm: x step 100")
+    assert quiet.getvalue() == ""

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -29,30 +30,55 @@ MECHANISMS_OUTPUT = "mechanisms.json"  # what the run applied through the chain 
 
 
 class Progress:
-    """One line per stage on stderr: which stage, which pressure, cached or how long it took."""
+    """One line per stage on stderr: which stage, which pressure, cached or how long it took; inside a long
+    solve its live state (:meth:`live`), redrawn in place on a terminal, one line each in a log file."""
 
     def __init__(self, quiet: bool = False, stream=sys.stderr) -> None:
         self.quiet = quiet
         self.stream = stream
         self.started = time.perf_counter()
+        self._live = False  # a live line is on the terminal, to be cleared before the next line
 
     def start(self, label: str) -> None:
-        if not self.quiet:
-            print(f"[pwf {self._clock()}] {label} ...", file=self.stream, flush=True)
+        self._line(f"{label} ...")
 
     def done(self, label: str, record: StageRecord, detail: str = "") -> None:
-        if self.quiet:
-            return
         how = "cached" if record.cached else f"{record.seconds:.1f} s"
-        print(f"[pwf {self._clock()}] {label}: {how}{'  ' + detail if detail else ''}", file=self.stream, flush=True)
+        self._line(f"{label}: {how}{'  ' + detail if detail else ''}")
 
     def note(self, message: str) -> None:
         """A detail line inside a stage (e.g. one coupling iteration)."""
-        if not self.quiet:
-            print(f"[pwf {self._clock()}]   {message}", file=self.stream, flush=True)
+        self._line(f"  {message}")
+
+    def live(self, message: str) -> None:
+        """The running solver's state (every few seconds): on a terminal one line redrawn in place."""
+        if self.quiet:
+            return
+        if not _is_terminal(self.stream):
+            self.note(message)
+            return
+        width = shutil.get_terminal_size((120, 20)).columns - 1
+        self.stream.write(f"\r\033[K[pwf {self._clock()}]   {message}"[: width + 4])
+        self.stream.flush()
+        self._live = True
+
+    def _line(self, text: str) -> None:
+        if self.quiet:
+            return
+        if self._live:
+            self.stream.write("\r\033[K")
+            self._live = False
+        print(f"[pwf {self._clock()}] {text}", file=self.stream, flush=True)
 
     def _clock(self) -> str:
         return f"{time.perf_counter() - self.started:6.1f}s"
+
+
+def _is_terminal(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
 
 
 def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.Pack | None = None,
@@ -249,7 +275,7 @@ def _dem_stage(chain: ChainSteps, case: Case, pack: packing.Pack, step: DemStep,
         prev_dir = previous.directory if previous else None
         record = ws.stage(step.name, inputs=inputs, upstream=[upstream],
                           run=lambda d: dem.run_step(d, case, pack, step.pressure, lig_tag, prev_dir, edits=text,
-                                                     faces=stl_faces, watch=progress.note) | extra,
+                                                     faces=stl_faces, watch=progress.live) | extra,
                           outputs=list(dem.OUTPUTS))
     progress.done(step.label, record, _detail(record, coupled))
     return record
@@ -289,7 +315,7 @@ def _flow_steps(chain: ChainSteps, case: Case, steps: list[StageRecord]) -> list
     if acting := chain.plan.acting_on(hooks.FLOW_HOOKS):
         inputs["mechanisms"] = acting
     hooked = permeability.FlowHooks(chain.plan.at(hooks.PORE_SPACE), chain.plan.at(hooks.PERMEABILITY), chain.faces,
-                                    int(chain.pack_record.info["grains"]), progress.note)
+                                    int(chain.pack_record.info["grains"]), progress.live)
     upstream_kernel: list[StageRecord] = []
     kernel_npz: Path | None = None
     if case.coupling.enabled:
