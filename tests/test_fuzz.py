@@ -11,6 +11,7 @@ examples every run, shrunk to the smallest failing one); ``bench/fuzz.py`` is th
 
 from __future__ import annotations
 
+import random
 import shutil
 import tempfile
 from pathlib import Path
@@ -22,6 +23,9 @@ from hypothesis import strategies as st
 
 # deterministic examples; the generated files are large by design (sizes, nesting), hence no health checks
 FUZZ = {"deadline": None, "derandomize": True, "database": None, "suppress_health_check": list(HealthCheck)}
+# integer seeds for the generators' own random.Random: hypothesis' st.randoms() draws floats, which it refuses
+# once a compiled kernel earlier in the process (pystencils, -ffast-math) has set flush-to-zero
+SEEDS = st.integers(min_value=0, max_value=2**32 - 1)
 
 
 @pytest.fixture(scope="module")
@@ -40,27 +44,27 @@ def _holds(kind: str, base: Path, rng, commands: tuple[str, ...] | None = None) 
 
 
 @settings(max_examples=1200, **FUZZ)
-@given(rng=st.randoms(use_true_random=False))
-def test_every_case_file_is_valid_or_refused_in_one_line(base, rng):
-    _holds("case", base, rng)
+@given(seed=SEEDS)
+def test_every_case_file_is_valid_or_refused_in_one_line(base, seed):
+    _holds("case", base, random.Random(seed))
 
 
 @settings(max_examples=600, **FUZZ)
-@given(rng=st.randoms(use_true_random=False))
-def test_every_sweep_file_expands_or_is_refused_in_one_line(base, rng):
-    _holds("sweep", base, rng)
+@given(seed=SEEDS)
+def test_every_sweep_file_expands_or_is_refused_in_one_line(base, seed):
+    _holds("sweep", base, random.Random(seed))
 
 
 @settings(max_examples=300, **FUZZ)
-@given(rng=st.randoms(use_true_random=False))
-def test_every_study_is_diagnosed_or_refused_in_one_line(base, rng):
-    _holds("study", base, rng, ("diagnose",))
+@given(seed=SEEDS)
+def test_every_study_is_diagnosed_or_refused_in_one_line(base, seed):
+    _holds("study", base, random.Random(seed), ("diagnose",))
 
 
 @settings(max_examples=100, **FUZZ)
-@given(rng=st.randoms(use_true_random=False))
-def test_every_study_is_compared_or_refused_in_one_line(base, rng):
-    _holds("study", base, rng, ("compare",))  # fewer: a valid study's HTML report takes ~0.4 s
+@given(seed=SEEDS)
+def test_every_study_is_compared_or_refused_in_one_line(base, seed):
+    _holds("study", base, random.Random(seed), ("compare",))  # fewer: a valid study's HTML report takes ~0.4 s
 
 
 def test_the_generators_are_seeded():

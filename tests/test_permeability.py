@@ -16,7 +16,11 @@ def fake_dem(path, spacing=0.6e-3, d=0.5e-3, width=0.46e-3, n=2):
     """A square array of spheres pressed between flat plates (what a DEM step leaves, for this stage)."""
     xy = (np.stack(np.meshgrid(np.arange(n), np.arange(n)), -1).reshape(-1, 2) + 0.5) * spacing
     centers = np.column_stack([xy, np.full(n * n, width / 2)])
-    np.savez(path, position=centers, radius=np.full(n * n, d / 2), bottom_z=0.0, top_z=width)
+    none = np.zeros((0, 3))  # no contacts recorded (the grain set of a pore_space hook reads them)
+    np.savez(path, position=centers, radius=np.full(n * n, d / 2), bottom_z=0.0, top_z=width,
+             grain_id=np.arange(1, n * n + 1), closure_pressure=0.0, wall_contact_grain=np.zeros(0, int),
+             wall_contact_point=none, wall_contact_force=none, pair_contact_ids=np.zeros((0, 3), int),
+             pair_contact_force=none)
     return n * spacing
 
 

@@ -120,11 +120,12 @@ MIN_RELATIVE_SIGMA = 1e-6
 MAX_SOAK_TIME = 3650 * 86400.0
 
 
-def read_csv(path: str | Path) -> Data:
+def read_csv(path: str | Path, name: str | None = None) -> Data:
     """A measurement file (UTF-8 CSV, units in the column names), SI inside; :class:`StudyError` names the
-    file, column and row of the first problem."""
+    file (as ``name``, e.g. relative to its study, else its path), column and row of the first problem."""
     path = Path(path)
-    where = loading.path_text(path)  # how the messages name the file (a path from a study may be anything)
+    # how the messages name the file (a path from a study may be anything)
+    where = loading.path_text(name if name is not None else path)
     header, body = _csv_rows(path, where)
     pcol = [h for h in header if h in _PRESSURE]
     if len(pcol) != 1:
@@ -369,7 +370,8 @@ def _series(item: Any, i: int, base: dict[str, Any], root: Path, inputs: list[Pa
     if not isinstance(item["data"], str) or not item["data"].strip():
         raise StudyError(f"{f}.data: {show(item['data'])} must be the path of a CSV file")
     inputs.append(root / item["data"])
-    return Series(name, c, conditions, read_csv(root / item["data"]), overrides)
+    # named as the study writes it: the refusal already names the study's own path
+    return Series(name, c, conditions, read_csv(root / item["data"], str(item["data"])), overrides)
 
 
 def _conditions(value: Any, f: str) -> dict[str, float]:
