@@ -161,10 +161,11 @@ def test_flow_section_becomes_si_controls():
 
 
 def test_default_flow_controls_and_flow_section_are_unchanged():
-    """The flow stage hashes asdict(controls): the default case's flow stages keep their hashes."""
+    """The flow stage hashes asdict(controls): the default case's flow stages keep their hashes (changed once, on
+    purpose: conductivity along x only by default, as API RP 19D measures it — issue 14)."""
     case = case_mod.from_dict({})
     assert dataclasses.asdict(case.flow) == {
-        "enabled": True, "backends": ("lbm",), "voxel": 0.04e-3, "directions": ("x", "y"), "dtype": "float64",
+        "enabled": True, "backends": ("lbm",), "voxel": 0.04e-3, "directions": ("x",), "dtype": "float64",
         "tolerance": 1e-5, "max_steps": 200_000, "warm_start": True, "viscosity": 1e-3, "fit_voxel": True,
         "threads": None, "target": "auto", "extra": {}}
     assert case.section("flow") == {}

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from proppant_wf import results
 from proppant_wf.chain import grains
 from proppant_wf.chain.pack import Pack
 from proppant_wf.workflow import pipeline
@@ -87,3 +88,8 @@ def test_fines_from_crushing_clog_the_pores_and_leave_the_width(tmp_path):
     assert with_fines["aperture"] == without["aperture"]
     solid_before = np.load(plain.flow[0].path("mask.npy")).sum()
     assert np.load(fines.flow[0].path("mask.npy")).sum() > solid_before or with_fines["gray_voxels"] > 0
+    # the stage re-solves the same grains and faces with the fines cleared: the plain run's k, the loss's share
+    assert "without_fines" not in without
+    assert with_fines["without_fines"]["k"] == pytest.approx(without["k"], rel=3e-3)
+    row = results.rows(fines)[0]
+    assert row["conductivity_without_fines_mD_ft"] > row["conductivity_mD_ft"]

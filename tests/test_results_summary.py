@@ -152,12 +152,15 @@ def test_the_table_converts_si_to_the_lab_units_at_the_edge(tmp_path):
 
 
 def test_the_csv_has_the_bytes_of_the_pre_split_results(tmp_path):
-    for run, rows in ((fake_run(tmp_path / "coupled"), COUPLED_ROWS),
-                      (fake_run(tmp_path / "rigid", coupled=False, flow=False, reference=False), RIGID_ROWS)):
+    for run, rows, anisotropy in ((fake_run(tmp_path / "coupled"), COUPLED_ROWS, "1"),
+                                  (fake_run(tmp_path / "rigid", coupled=False, flow=False, reference=False),
+                                   RIGID_ROWS, "nan")):
         path = run.workspace.root / "results.csv"
         files.write_csv(path, results.summarize(run))
-        # the columns crushing added since come last: 5 grains, none crushed, no fragments
-        expected = [HEADER + ",grains,crushed_grains,fragment_volume_fraction", *(row + ",5,0,0" for row in rows)]
+        # the columns added since come last: 5 grains, none crushed, no fragments; kx/ky (both directions solved)
+        expected = [HEADER + ",grains,crushed_grains,fragment_volume_fraction,anisotropy,"
+                             "conductivity_without_fines_mD_ft",
+                    *(row + f",5,0,0,{anisotropy},nan" for row in rows)]
         assert path.read_text() == "\n".join(expected) + "\n"
     assert results.CSV_COLUMNS[:len(HEADER.split(","))] == tuple(HEADER.split(","))
     rigid = results.rows(run)
@@ -215,3 +218,30 @@ def test_one_prediction_type_for_both_fidelities():
         prediction.Prediction(fidelity="medium", **fields)
     with pytest.raises(ValueError, match="width"):
         prediction.Prediction(fidelity="full", **(fields | {"width": pred.width[:1]}))
+
+
+def test_the_plots_mark_where_crushing_begins_and_the_fines_share(tmp_path, monkeypatch):
+    """crushing_onset is the first pressure with broken grains; the width and conductivity plots draw it, and the
+    conductivity plot draws the fines-cleared pack beside the fines-laden one."""
+    import dataclasses
+
+    from proppant_wf.results import plots
+
+    summary = results.summarize(fake_run(tmp_path / "coupled"))
+    assert plots.crushing_onset(summary) is None
+    crushed = dataclasses.replace(summary, crushed_grains=np.array([0, 7]),
+                                  conductivity_without_fines=2.0 * np.asarray(summary.conductivity))
+    assert plots.crushing_onset(crushed) == pytest.approx(summary.closure_pressure[1])
+    labels: list = []
+    real_save = plots._save
+
+    def save(fig, path, dpi=120):
+        labels.append(fig.axes[0].get_legend_handles_labels()[1])
+        real_save(fig, path, dpi)
+
+    monkeypatch.setattr(plots, "_save", save)
+    plots.plot_width(tmp_path / "w.png", crushed)
+    plots.plot_conductivity(tmp_path / "k.png", crushed)
+    assert any(label.startswith("crushing from 68.9") for label in labels[0])
+    assert "same pack, fines cleared" in labels[1] and any(lab.startswith("crushing from") for lab in labels[1])
+    assert (tmp_path / "w.png").stat().st_size > 0 and (tmp_path / "k.png").stat().st_size > 0

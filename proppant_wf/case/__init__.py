@@ -92,13 +92,15 @@ class Coupling:
 FLOW_BACKENDS = ("lbm", "openfoam")
 FLOW_DIRECTIONS = ("x", "y")
 
+# API RP 19D measures conductivity along the fracture in one direction: solve y too only when asked (flow.directions)
+DEFAULT_FLOW_DIRECTIONS = ("x",)
 
 @dataclass(frozen=True)
 class Flow:
     """The permeability stage's controls: the case's ``flow:`` section, validated (SI).
 
     In the file: ``backend`` (lbm | openfoam | both), ``voxel`` (a length; the paper's is 0.02 mm),
-    ``directions`` (a list of x, y), ``dtype`` (LB: float32 | float64), ``tolerance``, ``max_steps``,
+    ``directions`` (a list of x, y; default x only, both report the anisotropy kx/ky), ``dtype`` (LB: float32 | float64), ``tolerance``, ``max_steps``,
     ``warm_start``, ``enabled``, ``viscosity``, ``fit_voxel``, ``threads`` (LB OpenMP threads, OpenFOAM MPI
     processes; not part of the stage's hash: k does not depend on it), ``target`` (LB: auto, cpu, gpu).
     The flow stage hashes ``dataclasses.asdict`` of this (``threads`` blanked), so its fields and defaults are
@@ -108,7 +110,7 @@ class Flow:
     enabled: bool = True
     backends: tuple[str, ...] = ("lbm",)
     voxel: float = 0.04e-3  # m; the paper's 0.02 mm quadruples the cost of every voxel count in 2-D
-    directions: tuple[str, ...] = FLOW_DIRECTIONS
+    directions: tuple[str, ...] = DEFAULT_FLOW_DIRECTIONS
     dtype: str = "float64"
     tolerance: float = 1e-5
     max_steps: int = 200_000

@@ -67,6 +67,10 @@ COLUMNS: dict[str, tuple[str, str | None, str | None]] = {
     "grains": ("grains", None, None),
     "crushed_grains": ("crushed_grains", None, None),
     "fragment_volume_fraction": ("fragment_volume_fraction", None, None),
+    # flow.directions [x, y]: kx / ky (NaN when only x is solved, the default)
+    "anisotropy": ("anisotropy", None, None),
+    # fines (mechanisms.fines): the same pack re-solved with the fines cleared, the fines' share of the loss
+    "conductivity_without_fines_mD_ft": ("conductivity_without_fines", "mD*ft", "conductivity"),
 }
 CSV_COLUMNS = tuple(COLUMNS)
 

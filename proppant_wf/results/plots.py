@@ -53,11 +53,34 @@ def _save(fig: Any, path: Path, dpi: int = 120) -> None:
     tmp.replace(path)
 
 
+def crushing_onset(summary: RunSummary) -> float | None:
+    """The first closure pressure (Pa) at which grains broke, None when none did."""
+    crushed = np.flatnonzero(np.asarray(summary.crushed_grains) > 0)
+    return float(np.asarray(summary.closure_pressure)[crushed[0]]) if crushed.size else None
+
+
+def _mark_onset(ax: Any, summary: RunSummary) -> None:
+    """A dotted vertical line where crushing begins (nothing without crushing)."""
+    onset = crushing_onset(summary)
+    if onset is not None:
+        ax.axvline(onset / 1e6, color="tab:purple", ls=":", lw=1.2,
+                   label=f"crushing from {units.format_quantity(onset, 'MPa', 'pressure')}")
+
+
 def plot_conductivity(path: Path, summary: RunSummary) -> None:
-    """Conductivity against closure pressure on a log scale, in mD*ft (µm²·cm on the right)."""
+    """Conductivity against closure pressure on a log scale, in mD*ft (µm²·cm on the right); with fines, the
+    same pack re-solved with the fines cleared beside it; the onset of crushing marked."""
     fig, ax = _pressure_axes(summary.case_name, "fracture conductivity (mD·ft)")
-    ax.semilogy(units.convert(summary.closure_pressure, "MPa", "pressure"),
-                units.convert(summary.conductivity, "mD*ft", "conductivity"), "s-", color="tab:red")
+    p = units.convert(summary.closure_pressure, "MPa", "pressure")
+    ax.semilogy(p, units.convert(summary.conductivity, "mD*ft", "conductivity"), "s-", color="tab:red",
+                label="conductivity")
+    clean = np.asarray(summary.conductivity_without_fines, dtype=float)
+    if np.any(np.isfinite(clean)):
+        ax.semilogy(p, units.convert(clean, "mD*ft", "conductivity"), "s--", color="tab:gray",
+                    label="same pack, fines cleared")
+    _mark_onset(ax, summary)
+    if len(ax.get_lines()) > 1:
+        ax.legend()
     per = units.UNITS["conductivity"]["mD*ft"] / units.UNITS["conductivity"]["um2*cm"]
     right = ax.secondary_yaxis("right", functions=(lambda y: y * per, lambda y: y / per))
     right.set_ylabel("fracture conductivity (µm²·cm)")
@@ -73,6 +96,8 @@ def plot_width(path: Path, summary: RunSummary) -> None:
     ax.plot(p, w, "o-", color="tab:blue", label="aperture (flow)")
     if np.any(np.abs(w - t) > 1e-12):
         ax.plot(p, t, "s--", color="tab:orange", label="transducer (far faces)")
+    _mark_onset(ax, summary)
+    if len(ax.get_lines()) > 1:
         ax.legend()
     _save(fig, path)
 

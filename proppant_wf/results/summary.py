@@ -48,7 +48,8 @@ SI_UNITS = {"closure_pressure": "Pa", "aperture": "m", "initial_aperture": "m", 
             "rigid_width_reduction": "m", "rp_top": "m", "rv_top": "m", "ra_top": "m", "rp_bottom": "m",
             "rv_bottom": "m", "ra_bottom": "m", "max_von_mises_top": "Pa", "max_von_mises_bottom": "Pa",
             "coupling_residual": "m", "rock_seconds": "s", "kx": "m2", "ky": "m2", "permeability": "m2",
-            "conductivity": "m3"}
+            "conductivity": "m3",
+            "conductivity_without_fines": "m3"}
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,8 @@ class RunSummary:
     grains: np.ndarray  # int, grains in the pack after this pressure (fragments of crushed grains included)
     crushed_grains: np.ndarray  # int, grains that broke at this pressure (all cascade rounds; fragments too)
     fragment_volume_fraction: np.ndarray  # 1, of the grain volume in fragments (crushing keeps the volume)
+    anisotropy: np.ndarray  # 1, kx / ky when flow.directions asks for both; NaN with one direction
+    conductivity_without_fines: np.ndarray  # m^3, the same grains and faces with the fines cleared; NaN: no fines
 
     def __len__(self) -> int:
         return int(np.asarray(self.closure_pressure).size)
@@ -218,13 +221,18 @@ def _rock_step(result: RunResult, record: StageRecord) -> dict[str, Any]:
 def _flow_step(result: RunResult, n: int) -> dict[str, float]:
     """Permeability and conductivity of the n-th closure pressure (NaN without a flow stage)."""
     if not result.flow:
-        return {k: NAN for k in ("kx", "ky", "permeability", "porosity", "conductivity", "flow_backend_difference")}
+        return {k: NAN for k in ("kx", "ky", "permeability", "porosity", "conductivity", "flow_backend_difference",
+                                 "anisotropy", "conductivity_without_fines")}
     info = result.flow[n].info
     backends = info["backends"].values()
     # a mechanism's permeability hook leaves its kx, ky at the top (the solvers' own stay per backend)
+    kx = float(info.get("kx", np.mean([b.get("kx", NAN) for b in backends])))
+    ky = float(info.get("ky", np.mean([b.get("ky", NAN) for b in backends])))
     return {
-        "kx": float(info.get("kx", np.mean([b.get("kx", NAN) for b in backends]))),
-        "ky": float(info.get("ky", np.mean([b.get("ky", NAN) for b in backends]))),
+        "kx": kx,
+        "ky": ky,
+        "anisotropy": kx / ky if ky > 0 else NAN,
+        "conductivity_without_fines": float(info.get("without_fines", {}).get("conductivity", NAN)),
         "permeability": float(info["k"]),
         "porosity": float(info["porosity"]),
         "conductivity": float(info["conductivity"]),

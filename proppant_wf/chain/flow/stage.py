@@ -22,7 +22,6 @@ rest of the case before anything runs; :func:`controls` returns it.
 from __future__ import annotations
 
 import json
-import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -183,6 +182,7 @@ def _hooked_permeability(out: dict[str, Any], acting: list) -> None:
     if not acting:
         return
     ks = list(out["backends"].values())
+    solved_y = any("ky" in b for b in ks)  # with x alone a hook sees ky = kx, and no ky is reported
     k = hooks.Permeability(float(np.mean([b.get("kx", b["k"]) for b in ks])),
                            float(np.mean([b.get("ky", b["k"]) for b in ks])),
                            out["porosity"], out["aperture"], out["flow_height"])
@@ -191,8 +191,10 @@ def _hooked_permeability(out: dict[str, Any], acting: list) -> None:
     if not (np.isfinite(k.kx) and np.isfinite(k.ky) and k.kx > 0 and k.ky > 0):
         raise FlowError(f"mechanisms.{acting[-1][0].name}: permeability returned kx {k.kx!r}, ky {k.ky!r}; "
                         f"must be finite and > 0")
-    out.update({"k_solver": out["k"], "k": k.k, "kx": k.kx, "ky": k.ky,
+    out.update({"k_solver": out["k"], "k": k.k if solved_y else k.kx, "kx": k.kx,
                 "hooks": {"permeability": [m.name for m, _ in acting]}})
+    if solved_y:
+        out["ky"] = k.ky
 
 
 def run_flow(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | None = None,
@@ -201,12 +203,15 @@ def run_flow(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | Non
 
     ``faces``: ``(coupling.npz, kernel.npz)`` of a coupled step (deformed faces), or ``None`` (rigid plates).
     ``hooked``: the mechanisms acting on the pore space and the permeability, and the rigid plates' faces.
+    With gray (fines) voxels the first backend solves the same grains and faces once more with the gray
+    voxels cleared (``<backend>-without-fines/``): ``conductivity_without_fines`` tells the fines' share of
+    the loss from the width's and the fragments'.
     """
     flow = controls(case)
     hooked = hooked or FlowHooks()
-    pores = pore_space(directory, case, dem_npz, faces, flow.voxel, flow.fit_voxel, hooked.plate_faces)
+    clean = pore_space(directory, case, dem_npz, faces, flow.voxel, flow.fit_voxel, hooked.plate_faces)
     grain_set = grains.grain_set(dem_npz, case) if hooked.pore_space else None
-    pores = _hooked_pore_space(directory, pores, hooked.pore_space, grain_set, hooked.pack_grains)
+    pores = _hooked_pore_space(directory, clean, hooked.pore_space, grain_set, hooked.pack_grains)
     mask, voxel = pores.mask, pores.voxel
     height = mask.shape[2] * voxel  # the flow domain's height (k is over the whole domain, Eq. 7)
     out: dict[str, Any] = {"voxel": voxel, "voxel_nominal": flow.voxel, "wall_misfit_voxels": pores.wall_misfit,
@@ -215,41 +220,62 @@ def run_flow(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | Non
                            "porosity": pack_porosity(mask, voxel, pores.aperture, case),
                            **gray.summary(pores.fraction, voxel), "backends": {}}
     for backend in flow.backends:
-        sub = directory / backend
-        sub.mkdir(exist_ok=True)
-        shutil.copyfile(directory / "mask.npy", sub / "mask.npy")
-        (sub / gray.FRACTION_FILE).unlink(missing_ok=True)
-        if pores.fraction is not None:
-            shutil.copyfile(directory / gray.FRACTION_FILE, sub / gray.FRACTION_FILE)
-        spec: dict[str, Any] = {"voxel": voxel, "directions": list(flow.directions), "dtype": flow.dtype,
-                                "tolerance": flow.tolerance, "max_steps": flow.max_steps,
-                                "viscosity": flow.viscosity}
-        if flow.threads is not None:
-            spec["threads"] = flow.threads  # LB: OpenMP threads; OpenFOAM: MPI processes
-        if backend == "lbm":
-            spec["target"] = flow.target
-        # absolute: the backend resolves a relative path against its own stage folder, where a run directory
-        # given relative to the working folder (the default runs/<name>) is not
         warm = (previous / backend).resolve() if previous is not None else None
-        if backend == "lbm" and flow.warm_start and warm is not None and list(warm.glob("velocity_*.npz")):
-            spec["warm_start"] = str(warm)
-        atomic_write_text(sub / "flow_input.json", json.dumps(spec, indent=1))
-        result = _backend(backend).run_flow_stage(sub, watch=hooked.progress)
-        out["backends"][backend] = _summary(result)
+        out["backends"][backend] = _solve(directory / backend, backend, mask, pores.fraction, voxel, flow,
+                                            warm, hooked)
     ks = [b["k"] for b in out["backends"].values()]
     out["k"] = float(np.mean(ks))
     _hooked_permeability(out, hooked.permeability)
-    k = out["k"]
-    conductivity = k * height
-    out.update({
-        "conductivity": conductivity,
-        "conductivity_mD_ft": units.convert(conductivity, "mD*ft", "conductivity"),
-        "conductivity_um2_cm": units.convert(conductivity, "um2*cm", "conductivity"),
-    })
+    out.update(_conductivities(out["k"] * height))
     if len(ks) == 2:
         out["backend_difference"] = float((ks[1] - ks[0]) / ks[0])
+    if pores.fraction is not None:
+        out["without_fines"] = _without_fines(directory, clean, flow, hooked, height)
     atomic_write_text(directory / OUTPUT, json.dumps(out, indent=1))
     return out
+
+
+def _conductivities(conductivity: float) -> dict[str, float]:
+    """k·w (m³) and in the field's units."""
+    return {"conductivity": conductivity,
+            "conductivity_mD_ft": units.convert(conductivity, "mD*ft", "conductivity"),
+            "conductivity_um2_cm": units.convert(conductivity, "um2*cm", "conductivity")}
+
+
+def _without_fines(directory: Path, clean: PoreSpace, flow: Flow, hooked: FlowHooks, height: float
+                   ) -> dict[str, Any]:
+    """The first backend on the same grains, fragments and faces with the gray (fines) voxels cleared, warm
+    started from the fines-laden field just solved (the flows differ little outside the clogged throats)."""
+    backend = flow.backends[0]
+    sub = directory / f"{backend}-without-fines"
+    result = _solve(sub, backend, clean.mask, None, clean.voxel, flow, directory / backend, hooked)
+    out: dict[str, Any] = {"backend": backend, "backends": {backend: result}, "k": result["k"],
+                           "porosity": voxelize.porosity(clean.mask), "aperture": clean.aperture,
+                           "flow_height": height}
+    _hooked_permeability(out, hooked.permeability)  # a permeability factor applies to both
+    return out | _conductivities(out["k"] * height)
+
+
+def _solve(sub: Path, backend: str, mask: np.ndarray, fraction: np.ndarray | None, voxel: float, flow: Flow,
+           warm: Path | None, hooked: FlowHooks) -> dict[str, Any]:
+    """One backend's solve in its own folder ``sub`` (mask, gray fraction, ``flow_input.json``) → its summary."""
+    sub.mkdir(exist_ok=True)
+    np.save(sub / "mask.npy", mask)
+    (sub / gray.FRACTION_FILE).unlink(missing_ok=True)
+    if fraction is not None:
+        np.save(sub / gray.FRACTION_FILE, fraction)
+    spec: dict[str, Any] = {"voxel": voxel, "directions": list(flow.directions), "dtype": flow.dtype,
+                            "tolerance": flow.tolerance, "max_steps": flow.max_steps, "viscosity": flow.viscosity}
+    if flow.threads is not None:
+        spec["threads"] = flow.threads  # LB: OpenMP threads; OpenFOAM: MPI processes
+    if backend == "lbm":
+        spec["target"] = flow.target
+    # absolute: the backend resolves a relative path against its own stage folder, where a run directory
+    # given relative to the working folder (the default runs/<name>) is not
+    if backend == "lbm" and flow.warm_start and warm is not None and list(warm.resolve().glob("velocity_*.npz")):
+        spec["warm_start"] = str(warm.resolve())
+    atomic_write_text(sub / "flow_input.json", json.dumps(spec, indent=1))
+    return _summary(_backend(backend).run_flow_stage(sub, watch=hooked.progress))
 
 
 def _backend(name: str):
