@@ -246,3 +246,32 @@ def test_cpu_vector_target_detected() -> None:
         assert target == "X86_AVX512"
     elif " avx2" in flags:
         assert target == "X86_AVX"
+
+
+def test_remaining_error_extrapolates_a_geometric_approach() -> None:
+    """The slow mode's geometric decay: from three checks the estimate is the true distance to the limit."""
+    u = [2.0 - 0.5 * 0.9**k for k in range(8)]
+    for n in range(3, 8):
+        assert flow_lbm.remaining_error(u[:n]) == pytest.approx(abs(2.0 - u[n - 1]) / u[n - 1], rel=1e-9)
+    assert flow_lbm.remaining_error(u[:2]) == math.inf  # too few checks
+    assert flow_lbm.remaining_error([1.0, 1.1, 1.05]) == math.inf  # not monotone: no estimate yet
+    assert flow_lbm.remaining_error([1.0, 1.0, 1.0]) == 0.0
+
+
+def test_the_error_estimate_stops_early_with_k_within_its_tolerance() -> None:
+    """A random sphere layer between walls: stopping on the estimated remaining error (1e-3) takes far fewer
+    steps than the change criterion (1e-5), and k is then within the estimate of the tightly converged k."""
+    rng = np.random.default_rng(3)
+    n, nz, count = 64, 14, 18
+    centres = np.column_stack([rng.uniform(0, n, count), rng.uniform(0, n, count), np.full(count, nz / 2)])
+    mask = solid_mask(centres, np.full(count, 7.5), n, n, 1.0, 0.0, nz)
+    run = {name: permeability(mask, 1.0, "x", threads=THREADS, keep_velocity=False, **kw)
+           for name, kw in (("tight", {"tolerance": 1e-9}), ("change", {"tolerance": 1e-5}),
+                            ("estimate", {"tolerance": 1e-12, "error_tolerance": 1e-3}))}
+    k_ref = run["tight"].permeability_voxel2
+    error = abs(run["estimate"].permeability_voxel2 / k_ref - 1.0)
+    print(f"\nsteps: tight {run['tight'].steps}, change 1e-5 {run['change'].steps}, estimate 1e-3 "
+          f"{run['estimate'].steps}; error {error:.2e}, estimated {run['estimate'].estimated_error:.2e}")
+    assert run["estimate"].converged and run["estimate"].estimated_error < 1e-3
+    assert error < 1e-3 and error < 2.0 * run["estimate"].estimated_error
+    assert run["estimate"].steps <= 0.75 * run["change"].steps

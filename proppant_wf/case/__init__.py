@@ -100,7 +100,8 @@ class Flow:
     """The permeability stage's controls: the case's ``flow:`` section, validated (SI).
 
     In the file: ``backend`` (lbm | openfoam | both), ``voxel`` (a length; the paper's is 0.02 mm),
-    ``directions`` (a list of x, y; default x only, both report the anisotropy kx/ky), ``dtype`` (LB: float32 | float64), ``tolerance``, ``max_steps``,
+    ``directions`` (a list of x, y; default x only, both report the anisotropy kx/ky), ``dtype`` (LB: float32 |
+    float64), ``tolerance``, ``error_tolerance`` (LB: the estimated remaining error of k to stop at), ``max_steps``,
     ``warm_start``, ``enabled``, ``viscosity``, ``fit_voxel``, ``threads`` (LB OpenMP threads, OpenFOAM MPI
     processes; not part of the stage's hash: k does not depend on it), ``target`` (LB: auto, cpu, gpu).
     The flow stage hashes ``dataclasses.asdict`` of this (``threads`` blanked), so its fields and defaults are
@@ -114,6 +115,9 @@ class Flow:
     dtype: str = "float64"
     tolerance: float = 1e-5
     max_steps: int = 200_000
+    # LB also stops once the estimated remaining error of k is below this (chain/flow/lbm.remaining_error): k to
+    # 0.1 % in ~40 % fewer steps than the change criterion alone (docs/flow.md); None: the change criterion alone
+    error_tolerance: float | None = 1e-3
     warm_start: bool = True
     viscosity: float = 1e-3  # Pa s (water); k does not depend on it in the Darcy regime
     fit_voxel: bool = True  # adjust the voxel (<= 5 %) so that both faces lie on voxel boundaries
@@ -469,8 +473,8 @@ def _coupling(value: Any) -> Coupling:
     return dataclasses.replace(Coupling(), **kw)
 
 
-_FLOW_FIELDS = {"enabled", "backend", "voxel", "directions", "dtype", "tolerance", "max_steps", "warm_start",
-                "viscosity", "fit_voxel", "threads", "target"}
+_FLOW_FIELDS = {"enabled", "backend", "voxel", "directions", "dtype", "tolerance", "error_tolerance", "max_steps",
+                "warm_start", "viscosity", "fit_voxel", "threads", "target"}
 
 
 def _flow(value: Any) -> Flow:
@@ -554,6 +558,9 @@ def _quantity(value: Any, dimension: str, field_name: str, lo: float, hi: float,
 
 def _number(value: Any, field_name: str, lo: float, hi: float) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if "error_tolerance" in section:
+        value = section["error_tolerance"]
+        kw["error_tolerance"] = None if value is None else _number(value, "flow.error_tolerance", 1e-6, 0.05)
         raise CaseError(f"{field_name}: {show(value)} is not a number; allowed {_bound(lo)} to {_bound(hi)}")
     return float(check_range(value, field_name, lo, hi))
 

@@ -116,6 +116,9 @@ class FlowSettings:
     this (Guo) forcing but lowers sphere-array k by ~1.5 % at 20 voxels per diameter."""
     tolerance: float = 1e-5
     """Stop when the relative change of the mean velocity over one check interval is below this, twice."""
+    error_tolerance: float | None = None
+    """Also stop when the estimated remaining relative error of k (:func:`remaining_error`: the last changes
+    extrapolated as a geometric series) is below this, twice; ``None``: the change criterion alone."""
     check_interval: int = 100
     """Steps between convergence checks (rounded up to an even number)."""
     max_steps: int = 200_000
@@ -154,6 +157,8 @@ class FlowSettings:
             raise ValueError("check_interval and max_steps must be at least 2")
         if self.tolerance <= 0:
             raise ValueError("tolerance must be positive")
+        if self.error_tolerance is not None and not 0 < self.error_tolerance < 1:
+            raise ValueError(f"error_tolerance must lie between 0 and 1, got {self.error_tolerance!r}")
         self.check_interval += self.check_interval % 2  # the AA loop runs in even/odd step pairs
 
     @property
@@ -185,6 +190,8 @@ class PermeabilityResult(DirectionResult):
     """Converged velocity ``(nx, ny, nz, 3)`` float32, lattice units, zero in solids (for warm starts)."""
     density_deviation: np.ndarray | None = field(default=None, repr=False)
     """Converged ``rho - 1`` ``(nx, ny, nz)`` float32 (the pressure field; for warm starts)."""
+    estimated_error: float = float("inf")
+    """Estimated remaining relative error of k when the run stopped (:func:`remaining_error`; inf: none yet)."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (without the fields)."""
@@ -426,6 +433,26 @@ class _SteadyRun:
     relative_change: float
     converged: bool
     t_loop: float
+    estimated_error: float = float("inf")
+
+
+def remaining_error(history: list[float]) -> float:
+    """The estimated relative distance of the last mean velocity from its steady value.
+
+    The slowest mode of a converging LB run decays geometrically from check to check, so the last two changes
+    give its ratio r and the rest of the series is ``d r / (1 - r)`` (Aitken). ``inf`` while the changes do not
+    decay monotonically (no estimate yet: early transients, sound waves).
+    """
+    if len(history) < 3:
+        return float("inf")
+    u0, u1, u2 = history[-3:]
+    d1, d2 = u1 - u0, u2 - u1
+    if d2 == 0.0:
+        return 0.0
+    ratio = d2 / d1 if d1 != 0.0 else float("inf")
+    if not 0.0 < ratio < 1.0:
+        return float("inf")
+    return abs(d2 * ratio / (1.0 - ratio)) / max(abs(u2), 1e-300)
 
 
 class LBMFlowSolver:
@@ -867,16 +894,19 @@ class LBMFlowSolver:
     def _steady_state(self, calls: list[tuple[str, Any, dict]], direction: str, axis: int, force: float,
                       steps: int, warm: bool) -> _SteadyRun:
         """Step in blocks of ``check_interval`` until the mean velocity changes by less than ``tolerance``
-        (relative) over two blocks in a row, or ``max_steps``."""
+        (relative) over two blocks in a row, or its estimated remaining error is below ``error_tolerance`` twice,
+        or ``max_steps``."""
         s = self.settings
         pin_steps = steps
-        below, prev = 0, None
-        rel = float("inf")
+        below, below_estimate, prev = 0, 0, None
+        rel = estimate = float("inf")
         converged = False
         u_mean = 0.0
         t_loop = 0.0
+        history: list[float] = []
         if warm:
             prev = self._mean_velocity(axis, force)
+            history.append(prev)
         while steps < s.max_steps:
             n = min(s.check_interval, s.max_steps - steps)
             n += n % 2
@@ -893,14 +923,18 @@ class LBMFlowSolver:
                 rel = abs(u_mean - prev) / max(abs(u_mean), 1e-300)
                 below = below + 1 if rel < s.tolerance else 0
             prev = u_mean
+            history = [*history[-2:], u_mean]
+            estimate = remaining_error(history)
+            if s.error_tolerance is not None:
+                below_estimate = below_estimate + 1 if estimate < s.error_tolerance else 0
             # the line the parent shows as live progress (backend.ProgressWatch): step, k, convergence
-            log.info("%s step %7d  <u> %.8e  k %.5e m2  rel. change %.3e (tolerance %.1e)  %.1f MLUPS", direction,
-                     steps, u_mean, s.nu * u_mean / force * self.voxel**2, rel, s.tolerance,
-                     self.n_cells * (steps - pin_steps) / max(t_loop, 1e-12) / 1e6)
-            if below >= 2:
+            log.info("%s step %7d  <u> %.8e  k %.5e m2  rel. change %.3e (tolerance %.1e)  est. error %.1e  "
+                     "%.1f MLUPS", direction, steps, u_mean, s.nu * u_mean / force * self.voxel**2, rel, s.tolerance,
+                     estimate, self.n_cells * (steps - pin_steps) / max(t_loop, 1e-12) / 1e6)
+            if below >= 2 or below_estimate >= 2:
                 converged = True
                 break
-        return _SteadyRun(steps, u_mean, rel, converged, t_loop)
+        return _SteadyRun(steps, u_mean, rel, converged, t_loop, estimate)
 
     def _result(self, direction: str, force: float, fvec: list[float], run: _SteadyRun, t_pin: float,
                 pin_steps: int, warm: bool, keep_velocity: bool) -> PermeabilityResult:
@@ -943,6 +977,7 @@ class LBMFlowSolver:
             mean_velocity_m_per_s=u_mean * self.voxel / dt,
             velocity=vel if keep_velocity else None,
             density_deviation=self.density_deviation() if keep_velocity else None,
+            estimated_error=run.estimated_error,
         )
 
 
@@ -1047,7 +1082,8 @@ def read_flow_input(stage_dir: str | Path) -> dict[str, Any]:
     """Read ``flow_input.json`` and return it normalised (SI floats, defaults filled in).
 
     Keys: ``voxel`` (m; a number, or a string with a unit such as ``"0.02 mm"``), ``directions``
-    (default ``["x", "y"]``), ``tau`` (1.5), ``magic`` (3/16), ``tolerance`` (1e-5), ``check_interval`` (100),
+    (default ``["x", "y"]``), ``tau`` (1.5), ``magic`` (3/16), ``tolerance`` (1e-5), ``error_tolerance`` (none:
+    :attr:`FlowSettings.error_tolerance`), ``check_interval`` (100),
     ``max_steps`` (200000), ``dtype`` (``"float64"``), ``viscosity`` (Pa s, default 1e-3), ``density``
     (kg/m^3), ``z_boundary`` (``"walls"``), ``force`` (lattice, default automatic), ``reynolds_target``
     (0.01), ``pin_steps`` (20), ``threads``, ``target`` (``"auto"``), and ``warm_start``: a previous stage
@@ -1070,8 +1106,8 @@ def _parse_flow_input(raw: dict[str, Any], stage_dir: Path, path: Path) -> dict[
         return si_value(raw, key, dimension, default)
 
     directions = parse_directions(raw, path)
-    known = {"voxel", "directions", "tau", "magic", "tolerance", "check_interval", "max_steps", "dtype",
-             "viscosity", "density", "z_boundary", "force", "threads", "target", "warm_start",
+    known = {"voxel", "directions", "tau", "magic", "tolerance", "error_tolerance", "check_interval", "max_steps",
+             "dtype", "viscosity", "density", "z_boundary", "force", "threads", "target", "warm_start",
              "reynolds_target", "pin_steps"}
     unknown = sorted(set(raw) - known)
     if unknown:
@@ -1080,6 +1116,7 @@ def _parse_flow_input(raw: dict[str, Any], stage_dir: Path, path: Path) -> dict[
         tau=float(raw.get("tau", 1.5)),
         magic=float(raw.get("magic", 3.0 / 16.0)),
         tolerance=float(raw.get("tolerance", 1e-5)),
+        error_tolerance=None if raw.get("error_tolerance") is None else float(raw["error_tolerance"]),
         check_interval=int(raw.get("check_interval", 100)),
         max_steps=int(raw.get("max_steps", 200_000)),
         dtype=str(raw.get("dtype", "float64")),
