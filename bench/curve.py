@@ -1,0 +1,97 @@
+"""Benchmark: one closure-pressure curve end to end, today's path against the former one, in one run.
+
+    .venv/bin/python bench/curve.py [case.yaml] [--plates MM] [--voxel MM] [--out DIR]
+
+Default: ``cases/ceramic_monolayer_sandstone_2h.yaml`` (the paper-scale 20/40 ceramic monolayer, 10 x 10 mm,
+coupled FE plates, LB at 0.04 mm); ``--plates 4`` shrinks the plates for a quick look.
+
+The former path is kept selectable through the case's flow section: both in-plane directions and the change
+criterion alone (``flow.directions: [x, y]``, ``flow.error_tolerance: null``). The two runs share one stage
+store, so the DEM, FE and coupling stages (which this comparison does not change) run once and are counted in
+both totals. Prints the time per part (pack, DEM + coupling per pressure, LB per pressure and direction), the
+ratio of the curves, and k and the widths of both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from proppant_wf import case as case_mod  # noqa: E402
+from proppant_wf.workflow import pipeline  # noqa: E402
+
+FORMER_FLOW = {"directions": ("x", "y"), "error_tolerance": None}
+
+
+def _case(path: Path, plates_mm: float | None, voxel_mm: float | None) -> case_mod.Case:
+    case = case_mod.load(path)
+    if plates_mm is not None:
+        case = dataclasses.replace(case, plates=dataclasses.replace(case.plates, length_x=plates_mm * 1e-3,
+                                                                     length_y=plates_mm * 1e-3))
+    if voxel_mm is not None:
+        case = dataclasses.replace(case, flow=dataclasses.replace(case.flow, voxel=voxel_mm * 1e-3))
+    return case
+
+
+def _lb_parts(result) -> list[tuple[str, str, int, float]]:
+    """(pressure tag, direction, steps, seconds) of every LB solve of a run."""
+    parts = []
+    for n, record in enumerate(result.flow):
+        out = json.loads(record.path("lbm/flow_output.json").read_text())
+        for direction, d in out["directions"].items():
+            parts.append((f"p{n + 1}", direction, int(d["steps"]), float(d["wall_s"])))
+    return parts
+
+
+def _report(name: str, result, dem_seconds: float) -> float:
+    flow_seconds = sum(r.seconds for r in result.flow)
+    total = result.pack.seconds + dem_seconds + flow_seconds
+    print(f"\n{name}: total {total:.1f} s = pack {result.pack.seconds:.1f} + DEM/FE/coupling {dem_seconds:.1f} "
+          f"+ flow stages {flow_seconds:.1f}")
+    for tag, direction, steps, seconds in _lb_parts(result):
+        print(f"  LB {tag} {direction}: {steps:6d} steps, {seconds:7.1f} s")
+    for n, record in enumerate(result.flow):
+        info = record.info
+        print(f"  p{n + 1}: aperture {info['aperture'] * 1e3:.5f} mm, k {info['k'] * 1e12:.2f} um2, "
+              f"conductivity {info['conductivity_mD_ft']:.0f} mD*ft")
+    return total
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("case", nargs="?", type=Path, default=ROOT / "cases" / "ceramic_monolayer_sandstone_2h.yaml")
+    parser.add_argument("--plates", type=float, help="plate length in mm (both sides)")
+    parser.add_argument("--voxel", type=float, help="nominal voxel in mm")
+    parser.add_argument("--out", type=Path, help="keep the runs here (default: a temporary folder)")
+    args = parser.parse_args()
+    case = _case(args.case, args.plates, args.voxel)
+    former = dataclasses.replace(case, flow=dataclasses.replace(case.flow, **FORMER_FLOW))
+    with tempfile.TemporaryDirectory() as tmp:
+        root = args.out or Path(tmp)
+        store = root / "stages"
+        quiet = pipeline.Progress(quiet=True)
+        old = pipeline.run(former, root / "former", quiet, stage_store=store)
+        dem_seconds = sum(r.seconds for r in old.steps + old.reference) + old.seating.seconds
+        new = pipeline.run(case, root / "today", quiet, stage_store=store)
+        t_old = _report("former path (x and y, change criterion 1e-5)", old, dem_seconds)
+        t_new = _report("today's path (x, estimated error 1e-3)", new, dem_seconds)
+    k_ratio = [a.info["k"] / b.info["k"] for a, b in zip(new.flow, old.flow, strict=True)]
+    kx_ratio = [a.info["backends"]["lbm"]["kx"] / b.info["backends"]["lbm"]["kx"]
+                for a, b in zip(new.flow, old.flow, strict=True)]
+    widths = [abs(a.info["aperture"] - b.info["aperture"]) * 1e6 for a, b in zip(new.flow, old.flow, strict=True)]
+    print(f"\ncurve time ratio today / former: {t_new / t_old:.3f}  (bar: <= 0.25)")
+    print(f"k today / former: {', '.join(f'{r:.4f}' for r in k_ratio)} (today's k is kx; the former's (kx+ky)/2)")
+    print(f"kx today / former (the same direction, the stopping rule alone): {', '.join(f'{r:.5f}' for r in kx_ratio)}"
+          " (bar: within 1 %)")
+    print(f"largest width difference: {max(widths):.3f} um (bar: 0.1 um)")
+
+
+if __name__ == "__main__":
+    main()
