@@ -249,13 +249,17 @@ def test_cpu_vector_target_detected() -> None:
 
 
 def test_remaining_error_extrapolates_a_geometric_approach() -> None:
-    """The slow mode's geometric decay: from three checks the estimate is the true distance to the limit."""
+    """The slow mode's geometric decay: from four checks the estimate is the true distance to the limit; a fast
+    transient before it (a warm start's first jump) does not make it promise more than the slow mode gives."""
     u = [2.0 - 0.5 * 0.9**k for k in range(8)]
-    for n in range(3, 8):
+    for n in range(4, 8):
         assert flow_lbm.remaining_error(u[:n]) == pytest.approx(abs(2.0 - u[n - 1]) / u[n - 1], rel=1e-9)
-    assert flow_lbm.remaining_error(u[:2]) == math.inf  # too few checks
-    assert flow_lbm.remaining_error([1.0, 1.1, 1.05]) == math.inf  # not monotone: no estimate yet
-    assert flow_lbm.remaining_error([1.0, 1.0, 1.0]) == 0.0
+    assert flow_lbm.remaining_error(u[:3]) == math.inf  # too few checks
+    assert flow_lbm.remaining_error([1.0, 1.2, 1.1, 1.15]) == math.inf  # not monotone: no estimate yet
+    assert flow_lbm.remaining_error([1.0, 1.0, 1.0, 1.0]) == 0.0
+    slow = [2.0 - 0.01 * 0.8**k for k in range(3)]
+    jump = [0.5, *slow]  # a big first change, then the slow mode: ratio 0.8 counts, not the jump's ~0.004
+    assert flow_lbm.remaining_error(jump) == pytest.approx(abs(2.0 - slow[-1]) / slow[-1], rel=1e-9)
 
 
 def test_the_error_estimate_stops_early_with_k_within_its_tolerance() -> None:

@@ -439,20 +439,22 @@ class _SteadyRun:
 def remaining_error(history: list[float]) -> float:
     """The estimated relative distance of the last mean velocity from its steady value.
 
-    The slowest mode of a converging LB run decays geometrically from check to check, so the last two changes
-    give its ratio r and the rest of the series is ``d r / (1 - r)`` (Aitken). ``inf`` while the changes do not
-    decay monotonically (no estimate yet: early transients, sound waves).
+    The slowest mode of a converging LB run decays geometrically from check to check, so successive changes
+    give its ratio r and the rest of the series is ``d r / (1 - r)`` (Aitken). The larger of the last two
+    ratios is taken (a transient just after a warm start decays faster than the slow mode and would promise too
+    much); ``inf`` while either ratio is not in (0, 1) (no geometric decay yet: early transients, sound waves).
     """
-    if len(history) < 3:
+    if len(history) < 4:
         return float("inf")
-    u0, u1, u2 = history[-3:]
-    d1, d2 = u1 - u0, u2 - u1
-    if d2 == 0.0:
+    u0, u1, u2, u3 = history[-4:]
+    d1, d2, d3 = u1 - u0, u2 - u1, u3 - u2
+    if d3 == 0.0:
         return 0.0
-    ratio = d2 / d1 if d1 != 0.0 else float("inf")
-    if not 0.0 < ratio < 1.0:
+    ratios = [b / a if a != 0.0 else float("inf") for a, b in ((d1, d2), (d2, d3))]
+    if not all(0.0 < r < 1.0 for r in ratios):
         return float("inf")
-    return abs(d2 * ratio / (1.0 - ratio)) / max(abs(u2), 1e-300)
+    ratio = max(ratios)
+    return abs(d3 * ratio / (1.0 - ratio)) / max(abs(u3), 1e-300)
 
 
 class LBMFlowSolver:
@@ -923,7 +925,7 @@ class LBMFlowSolver:
                 rel = abs(u_mean - prev) / max(abs(u_mean), 1e-300)
                 below = below + 1 if rel < s.tolerance else 0
             prev = u_mean
-            history = [*history[-2:], u_mean]
+            history = [*history[-3:], u_mean]
             estimate = remaining_error(history)
             if s.error_tolerance is not None:
                 below_estimate = below_estimate + 1 if estimate < s.error_tolerance else 0
