@@ -166,8 +166,8 @@ def test_default_flow_controls_and_flow_section_are_unchanged():
     case = case_mod.from_dict({})
     assert dataclasses.asdict(case.flow) == {
         "enabled": True, "backends": ("lbm",), "voxel": 0.04e-3, "directions": ("x",), "dtype": "float64",
-        "tolerance": 1e-5, "error_tolerance": 1e-3, "max_steps": 200_000, "warm_start": True, "viscosity": 1e-3, "fit_voxel": True,
-        "threads": None, "target": "auto", "extra": {}}
+        "tolerance": 1e-5, "error_tolerance": 1e-3, "max_steps": 200_000, "warm_start": True, "viscosity": 1e-3,
+        "fit_voxel": True, "threads": None, "target": "auto", "extra": {}}
     assert case.section("flow") == {}
     written = {"voxel": "0.02 mm", "directions": ["x"]}
     assert case_mod.from_dict({"flow": written}).section("flow") == written  # as written, as before

@@ -95,6 +95,7 @@ FLOW_DIRECTIONS = ("x", "y")
 # API RP 19D measures conductivity along the fracture in one direction: solve y too only when asked (flow.directions)
 DEFAULT_FLOW_DIRECTIONS = ("x",)
 
+
 @dataclass(frozen=True)
 class Flow:
     """The permeability stage's controls: the case's ``flow:`` section, validated (SI).
@@ -500,6 +501,9 @@ def _flow(value: Any) -> Flow:
         kw["target"] = _choice(section["target"], "flow.target", ("auto", "cpu", "gpu"))
     if "tolerance" in section:
         kw["tolerance"] = _number(section["tolerance"], "flow.tolerance", 1e-9, 1e-2)
+    if "error_tolerance" in section:
+        value = section["error_tolerance"]
+        kw["error_tolerance"] = None if value is None else _number(value, "flow.error_tolerance", 1e-6, 0.05)
     if "max_steps" in section:
         kw["max_steps"] = _integer(section["max_steps"], "flow.max_steps", 100, 10_000_000)
     if "threads" in section:
@@ -558,9 +562,6 @@ def _quantity(value: Any, dimension: str, field_name: str, lo: float, hi: float,
 
 def _number(value: Any, field_name: str, lo: float, hi: float) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-    if "error_tolerance" in section:
-        value = section["error_tolerance"]
-        kw["error_tolerance"] = None if value is None else _number(value, "flow.error_tolerance", 1e-6, 0.05)
         raise CaseError(f"{field_name}: {show(value)} is not a number; allowed {_bound(lo)} to {_bound(hi)}")
     return float(check_range(value, field_name, lo, hi))
 
