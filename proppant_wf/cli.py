@@ -1,5 +1,5 @@
 """The ``pwf`` command: ``pwf run case.yaml``, ``pwf doctor``, and the evidence loop
-``pwf compare|diagnose|calibrate study.yaml``, ``pwf synth``.
+``pwf compare|diagnose|calibrate study.yaml``, ``pwf synth``, and ``pwf paper FIG`` (a figure of the paper).
 
 Bad input exits with code 2 and one line naming the field; a failing solver exits with code 1 and
 names its log. ``--json`` prints strict JSON (no ``NaN``/``Infinity``: a non-finite number is ``null``, and the
@@ -66,6 +66,8 @@ def _runs_solvers(args: argparse.Namespace) -> bool:
     """Whether the command may start solvers (then SIGINT/SIGTERM must end them: see the module's text)."""
     if args.command == "run" or getattr(args, "fidelity", "fast") == "full":
         return True
+    if args.command == "paper":
+        return args.executor == "local"
     return args.command == "sweep" and not args.dry_run and args.executor == "local"
 
 
@@ -77,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_case_commands(sub)
     _add_evidence_commands(sub)
     _add_sweep_commands(sub)
+    _add_paper_command(sub)
     return parser
 
 
@@ -140,11 +143,37 @@ def _add_sweep_commands(sub: argparse._SubParsersAction) -> None:
         sp = sub.add_parser(name, help=text)
         sp.add_argument("sweep", type=Path, help="sweep file (YAML)")
         sp.add_argument("--out", type=Path, default=None, help="sweep directory (default: runs/<sweep name>)")
+        sp.add_argument("--scale", default=None, help="one of the file's scales (default: its scale:)")
         if name == "sweep":
             sp.add_argument("--executor", choices=("local", "slurm", "pbs"), default="local")
             sp.add_argument("--jobs", type=int, default=None, help="local pool size (default: the cores)")
             sp.add_argument("--dry-run", action="store_true", help="list the points, run nothing")
             sp.add_argument("--resubmit-failed", action="store_true", help="run only the points that failed")
+
+
+def _add_paper_command(sub: argparse._SubParsersAction) -> None:
+    """``paper``: one of the paper's numerical figures through the sweep executors (docs/paper.md)."""
+    sp = sub.add_parser("paper", help="run, draw and check one of the paper's figures (cases/paper/)")
+    sp.add_argument("figure", help="fig11, fig12_13, fig16_17, fig18_19, fig20_21 or fig23")
+    sp.add_argument("--scale", choices=("reduced", "paper", "tiny"), default="reduced")
+    sp.add_argument("--executor", choices=("local", "slurm", "pbs"), default="local")
+    sp.add_argument("--jobs", type=int, default=1, help="local pool size (default 1)")
+    sp.add_argument("--contact-model", default=None, help="dem.contact_model of every point (default: hertz)")
+    sp.add_argument("--check", action="store_true", help="the paper's conclusions as trend checks")
+    sp.add_argument("--out", type=Path, default=None, help="folder (default: runs/<figure>-<scale>)")
+
+
+def _paper(args: argparse.Namespace) -> int:
+    from proppant_wf import paper
+
+    if args.jobs < 1:
+        raise CaseError(f"--jobs: {args.jobs} must be at least 1")
+    run = paper.run_figure(args.figure, args.scale, args.executor, args.jobs, args.out, args.contact_model,
+                           args.check)
+    print(paper.report(run))
+    if run.failed or any(c.passed is False for c in run.checks):
+        return 1
+    return 0
 
 
 def _dispatch(args: argparse.Namespace) -> int:
@@ -153,13 +182,20 @@ def _dispatch(args: argparse.Namespace) -> int:
         return doctor()
     if args.command in ("sweep", "status", "collect"):
         return _sweep(args)
+    if args.command == "paper":
+        return _paper(args)
     if args.command in ("compare", "diagnose", "calibrate", "synth"):
         return _evidence(args)
     case = load(args.case)
     mechanisms.resolve(case)  # the mechanisms section is validated by the plugins that own it
     if args.command == "check":
         print(f"{args.case}: valid case '{case.name}'")
-        for name in mechanisms.chain_plan(case, "ignore").left_out:  # valid, but pwf run would refuse it
+        try:
+            left_out = mechanisms.chain_plan(case, "ignore").left_out
+        except CaseError as exc:  # valid, but the chain cannot run it so (rough faces on coupled FE plates)
+            print(f"{args.case}: note: {exc}", file=sys.stderr)
+            left_out = ()
+        for name in left_out:  # valid, but pwf run would refuse it
             print(f"{args.case}: note: {mechanisms.not_in_chain_message(name)}", file=sys.stderr)
         return 0
     return _run(case, args)
@@ -167,7 +203,7 @@ def _dispatch(args: argparse.Namespace) -> int:
 
 def _subject(args: argparse.Namespace) -> Path:
     """The file that a bad-input message names: the case, sweep or study (``synth``: the folder it writes)."""
-    for name in ("case", "sweep", "study"):
+    for name in ("case", "sweep", "study", "figure"):
         if getattr(args, name, None) is not None:
             return getattr(args, name)
     return args.out
@@ -244,7 +280,7 @@ def _evidence(args) -> int:
 def _sweep(args) -> int:
     from proppant_wf.hpc import executors, sweep
 
-    s = sweep.load(args.sweep)
+    s = sweep.load(args.sweep, args.scale)
     root = args.out or Path("runs") / s.name
     if args.command == "sweep" and args.dry_run:
         for p in s.points:  # one line a point, whatever its values hold (sweep.describe escapes them)
@@ -264,7 +300,7 @@ def _sweep(args) -> int:
         return 0
     if args.command == "collect":
         rows = executors.collect(root)
-        swept = list(s.points[0].values) if s.points else []
+        swept = [f for f in s.points[0].values if f != "series"] if s.points else []
         files = executors.write_collection(rows, root, swept)
         print(f"{len(rows)} rows from {len({r['point'] for r in rows})} points: " + ", ".join(str(f) for f in files))
         return 0

@@ -47,7 +47,7 @@ CASES: list[dict[str, Any]] = [
      "flow": {"backend": "lbm", "voxel": "0.04 mm", "directions": ["x"], "dtype": "float32", "tolerance": 1e-5}},
     {"name": "mech", "proppant": {"type": "custom", "diameter": "0.63 mm", "youngs_modulus": "60 GPa",
                                   "density": "2650 kg/m3"},
-     "coupling": False, "mechanisms": {"creep": {"rate": 0.1}, "softening": {"modulus_ratio": 0.3}},
+     "coupling": False, "mechanisms": {"creep": {"modulus_ratio": 0.5}, "softening": {"modulus_ratio": 0.3}},
      "flow": {"enabled": False}},
     {"name": "dist", "proppant": {"size_distribution": [{"d_min": "0.4 mm", "d_max": "0.6 mm", "mass_fraction": 0.5},
                                                         {"d_min": "0.6 mm", "d_max": "0.8 mm",

@@ -65,8 +65,9 @@ def test_in_solver_chain_follows_the_declared_hooks():
     assert mech_mod.in_solver_chain(reg["softening"]) and hooks.MATERIAL in reg["softening"].chain_hooks
     assert reg["crushing"].chain_hooks == (hooks.BETWEEN_INCREMENTS,)
     assert reg["fines"].chain_hooks == (hooks.PORE_SPACE,)
-    for name in ("roughness", "plasticity", "creep"):
-        assert not mech_mod.in_solver_chain(reg[name]), name
+    assert reg["creep"].chain_hooks == (hooks.HOLD,)
+    assert reg["roughness"].chain_hooks == (hooks.PLATE_FACES, hooks.CASE)
+    assert reg["plasticity"].chain_hooks == (hooks.CASE,)  # plastic FE plates (chain/rock_plastic.py)
 
 
 def test_the_plugin_group_brings_the_test_mechanisms():
@@ -86,16 +87,16 @@ def test_run_refuses_the_rough_shale_case_before_any_solver(tmp_path):
     proc = pwf("run", "cases/ceramic_monolayer_shale_rough.yaml", "--out", str(out), plugins=False)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].endswith(
-        "mechanisms.roughness: not in the solver chain yet; pwf compare/diagnose use it at --fidelity fast "
-        "(pwf run --fast-only-mechanisms ignore runs the chain without it and records that)")
+    assert len(lines) == 1 and lines[0].endswith(  # rough faces are in the chain, not yet on coupled FE plates
+        "mechanisms.roughness: changes the plate faces, which the coupled FE plates do not take yet; set "
+        "coupling.enabled: false to run it between rigid plates")
     assert not any(out.glob("stages/*")) and not (out / "results.csv").exists()
 
 
 def test_check_accepts_the_rough_shale_case_and_notes_what_run_would_refuse():
     proc = pwf("check", "cases/ceramic_monolayer_shale_rough.yaml", plugins=False)
     assert proc.returncode == 0 and "valid case" in proc.stdout
-    assert "note: mechanisms.roughness: not in the solver chain yet" in proc.stderr
+    assert "note: mechanisms.roughness: changes the plate faces, which the coupled FE plates" in proc.stderr
 
 
 def test_a_plugin_without_chain_hooks_is_refused_too(tmp_path):
@@ -141,14 +142,14 @@ def test_the_lb_warm_starts_with_the_default_relative_run_directory(baseline):
 
 @pytest.mark.solver
 def test_fast_only_mechanism_ignored_on_request_runs_the_same_chain_and_says_so(baseline):
-    got, stderr, out = run_with(baseline, "base", {"roughness": {}}, "--fast-only-mechanisms", "ignore")
+    got, stderr, out = run_with(baseline, "base", {"test_fast_only": {}}, "--fast-only-mechanisms", "ignore")
     assert all("cached" in ln for ln in dem_lines(stderr))  # exactly the chain without it
     assert np.array_equal(got["conductivity_mD_ft"], baseline[1]["conductivity_mD_ft"])
     record = json.loads((out / "mechanisms.json").read_text())
-    assert record["left_out"] == ["roughness"] and "embedment" in record["applied"]
+    assert record["left_out"] == ["test_fast_only"] and "embedment" in record["applied"]
     with h5py.File(out / "results.h5") as h5:
-        assert json.loads(h5.attrs["mechanisms"])["left_out"] == ["roughness"]
-    assert "left out (fast model only, --fast-only-mechanisms ignore): roughness" in stderr
+        assert json.loads(h5.attrs["mechanisms"])["left_out"] == ["test_fast_only"]
+    assert "left out (fast model only, --fast-only-mechanisms ignore): test_fast_only" in stderr
 
 
 @pytest.mark.solver
@@ -181,7 +182,8 @@ def test_between_increments_hook_edits_the_grains_in_the_running_dem(baseline):
     assert "round 1 after grain edits" in lines[1] and sum("round" in ln for ln in lines) == 1
     assert "deleted" in stderr and len(lines) == 4
     assert np.all(got["width_mm"] < baseline[1]["width_mm"] - 0.02)  # no grain over 0.7 mm across now
-    with np.load(next(out.glob("stages/dem-p2-*/dem.npz"))) as d:
+    # the run folder holds the baseline's dem-p2 too: this run's is the newest
+    with np.load(sorted(out.glob("stages/dem-p2-*/dem.npz"), key=lambda p: p.stat().st_mtime)[-1]) as d:
         assert d["radius"].max() <= 0.35e-3 and d["radius"].min() >= 0.33e-3
 
 

@@ -29,12 +29,31 @@ from proppant_wf.results.summary import RunSummary
 MPA = 1e6
 
 
-def _series(tmp_path, overrides=None, conditions=None, pressures=(13.8, 41.4, 13.8), model=""):
+class FastOnlyPlasticity(mech_mod.Mechanism):
+    """The fast model's plasticity without chain hooks: a mechanism the chain does not represent (every built-in
+    is in the chain now), to check that such a one is said so and not run as if it were."""
+
+    name = "plasticity_fast_only_test"
+    parameters = mech_mod.get("plasticity").parameters
+    hardness = mech_mod.get("plasticity").__class__.hardness
+    fast_embedment = mech_mod.get("plasticity").__class__.fast_embedment
+
+
+@pytest.fixture
+def fast_only():
+    """FastOnlyPlasticity registered for one test."""
+    mech = mech_mod.register(FastOnlyPlasticity)
+    yield mech.name
+    mech_mod.registry().pop(mech.name, None)
+
+
+def _series(tmp_path, overrides=None, conditions=None, pressures=(13.8, 41.4, 13.8), model="",
+            mechanism="plasticity"):
     rows = "\n".join(f"{p},700,5" for p in pressures)
     (tmp_path / "d.csv").write_text(f"closure_pressure_MPa,width_um,sigma_width_um\n{rows}\n")
     study = {"name": "s", "base": {"proppant": {"type": "ceramic", "sieve": "20/40"}, "rock": "sandstone_2h",
                                    "plates": {"length_x": "2.4 mm", "length_y": "2.4 mm", "thickness": "5 mm"},
-                                   "mechanisms": {"plasticity": {}}},
+                                   "mechanisms": {mechanism: {}}},
              "series": [{"name": "one", "overrides": overrides or {}, "conditions": conditions or {},
                          "data": "d.csv"}]}
     path = tmp_path / "s.yaml"
@@ -45,9 +64,8 @@ def _series(tmp_path, overrides=None, conditions=None, pressures=(13.8, 41.4, 13
 def test_which_mechanisms_the_solver_chain_represents():
     reg = mech_mod.registry()
     assert {n for n, m in reg.items() if mech_mod.in_solver_chain(m)} >= {"embedment", "softening", "crushing",
-                                                                          "fines"}
-    for name in ("roughness", "plasticity", "creep"):
-        assert not mech_mod.in_solver_chain(reg[name]), name
+                                                                          "fines", "creep", "roughness",
+                                                                          "plasticity"}
 
 
 def test_softening_is_applied_to_the_case_as_a_lower_rock_modulus(tmp_path):
@@ -64,9 +82,9 @@ def test_softening_is_applied_to_the_case_as_a_lower_rock_modulus(tmp_path):
     assert mech_mod.get("embedment").apply_to_case(case, {}) is case  # intrinsic: the chain's contacts
 
 
-def test_the_chain_case_carries_the_model_and_the_measured_pressures(tmp_path):
+def test_the_chain_case_carries_the_model_and_the_measured_pressures(tmp_path, fast_only):
     model = "model: {mechanisms: {softening: {modulus_ratio: 0.1}}}\n"
-    study = _series(tmp_path, conditions={"soak_time": "21 d"}, model=model)
+    study = _series(tmp_path, conditions={"soak_time": "21 d"}, model=model, mechanism=fast_only)
     s = study.series[0]
     mechs, _, _ = calibrate.model_state(study)
     case, info = full.chain_case(s, mechs, {"rock_modulus_scale": 0.5, "conductivity_scale": 2.0})
@@ -79,9 +97,9 @@ def test_the_chain_case_carries_the_model_and_the_measured_pressures(tmp_path):
     assert again.rock.youngs_modulus == pytest.approx(expected, rel=1e-12)
     assert again.closure_pressures == case.closure_pressures
     assert info["applied"] == ["rock_modulus_scale = 0.5", "embedment", "softening"]
-    # the case's own plasticity cannot be run by the chain: said so, not run as if it were
-    assert info["not_in_chain"] == [full.not_in_chain_line("plasticity")]
-    assert info["not_in_chain"][0].startswith("plasticity: not in the solver chain yet — fast model only")
+    # the case's own fast-only plasticity cannot be run by the chain: said so, not run as if it were
+    assert info["not_in_chain"] == [full.not_in_chain_line(fast_only)]
+    assert info["not_in_chain"][0].startswith(f"{fast_only}: not in the solver chain yet — fast model only")
     assert any(n.startswith("conductivity_scale = 2 not applied") for n in info["notes"])
     # the fast model on the chain's case (embedment only) agrees with the fast model of the full model
     # without plasticity: the transformation is the fast path's softening and rock scale
@@ -171,7 +189,22 @@ class FastChain(full.ChainPredictor):
         return summary, False
 
 
-def test_diagnose_full_confirms_softening_and_says_plasticity_is_fast_model_only(six_series, tmp_path, monkeypatch):
+def test_the_real_plasticity_reaches_the_coupled_chain_and_is_refused_between_rigid_plates(tmp_path):
+    """plasticity is in the chain on coupled FE plates (its Drucker-Prager rock on the case); a rigid-plate series
+    says why it is not run there instead of failing the request."""
+    coupled = _series(tmp_path)
+    case, info = full.chain_case(coupled.series[0], {})
+    assert "plasticity" in info["applied"] and case.coupling.plasticity is not None and not info["not_in_chain"]
+    (tmp_path / "rigid").mkdir()
+    rigid = _series(tmp_path / "rigid", overrides={"coupling": {"enabled": False}})
+    case, info = full.chain_case(rigid.series[0], {})
+    assert "plasticity" not in info["applied"] and case.coupling.plasticity is None
+    (line,) = info["not_in_chain"]
+    assert line.startswith("plasticity: not run through the chain for this series") and "rigid plates" in line
+
+
+def test_diagnose_full_confirms_softening_and_says_a_fast_only_mechanism_is_so(six_series, tmp_path, monkeypatch,
+                                                                             fast_only):
     cases = []
     monkeypatch.setattr(full, "ChainPredictor", type("P", (FastChain,), {"cases": cases}))
     fast_result = diagnose.diagnose(six_series)
@@ -186,14 +219,14 @@ def test_diagnose_full_confirms_softening_and_says_plasticity_is_fast_model_only
     soaked = [c.rock.youngs_modulus for c in cases[len(six_series.series):] if c.name.endswith("21d")]
     assert soaked and max(soaked) < 0.2 * 20e9  # the 21-day series ran on the softened rock
 
-    plastic = synth.make_study(tmp_path / "plastic", "plasticity", seed=1)
-    fast_result = diagnose.diagnose(plastic)
-    assert fast_result["verdict"] == "plasticity"
+    plastic = synth.make_study(tmp_path / "plastic", fast_only, params={"cohesion": 20e6}, seed=1)
+    fast_result = diagnose.diagnose(plastic, candidates=[fast_only, "softening"])
+    assert fast_result["verdict"] == fast_only
     cases.clear()
     out = full.diagnose_full(plastic, fast_result, max_runs=1000)
     (cand,) = out["candidates"]
     assert cand["in_solver_chain"] is False and cand["confirmed"] is None and out["confirmed"] is None
-    assert out["message"].startswith("plasticity: not in the solver chain yet — fast model only")
+    assert out["message"].startswith(f"{fast_only}: not in the solver chain yet — fast model only")
     assert len(cases) == len(plastic.series)  # only the model without it ran: plasticity was not run as if
     assert all(c.mechanisms == {} for c in cases)
 

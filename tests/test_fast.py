@@ -116,7 +116,7 @@ def test_each_mechanism_moves_the_prediction_the_expected_way(name, params, widt
 def test_creep_needs_time_at_pressure():
     c = _case()
     p = [27.6e6] * 3
-    no_time = _with(c, "creep", rate=0.1)
+    no_time = _with(c, "creep", modulus_ratio=0.5)
     assert no_time.embedment == pytest.approx(fast.predict(c).embedment)
     held = fast.predict(c, pressures=p, time_h=[0, 10, 50], mechanisms=mech_mod.resolve(c, {"creep": {}}))
     assert np.all(np.diff(held.embedment) > 0) and np.all(np.diff(held.conductivity) < 0)

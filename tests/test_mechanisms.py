@@ -136,5 +136,6 @@ def test_softening_material_hook_lowers_the_rock_modulus_with_soak_time():
 
 def test_roughness_plate_hook_roughens_the_faces():
     m = mech_mod.get("roughness")
-    h = m.rough_heights(np.zeros((32, 32)), {"amplitude": 20e-6})
-    assert 10e-6 < h.std() < 30e-6
+    x = np.linspace(0.0, 10e-3, 41)
+    faces = m.plate_faces(hooks.PlateFaces(x, x, np.zeros((41, 41)), np.zeros((41, 41))), {"amplitude": 20e-6})
+    assert np.std(faces.bottom[:-1, :-1]) == pytest.approx(20e-6, rel=1e-12)  # RMS = amplitude

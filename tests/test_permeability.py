@@ -28,7 +28,7 @@ def fake_dem(path, spacing=0.6e-3, d=0.5e-3, width=0.46e-3, n=2):
 def test_both_backends_agree_and_conductivity_is_k_times_width(tmp_path):
     box = fake_dem(tmp_path / "dem.npz")
     case = small_case(plates={"length_x": f"{box * 1e3} mm", "length_y": f"{box * 1e3} mm"},
-                      flow={"backend": "both", "voxel": "0.02 mm"})
+                      flow={"backend": "both", "voxel": "0.02 mm", "directions": ["x", "y"]})
     out = permeability.run_flow(tmp_path, case, tmp_path / "dem.npz")
     assert out["grid"] == [60, 60, 23]
     lbm, foam = out["backends"]["lbm"], out["backends"]["openfoam"]
@@ -103,3 +103,14 @@ def test_permeability_converges_with_resolution(tmp_path, capsys):
     # the staircase error of the spheres is not monotone at 12-25 voxels per diameter (docs/flow.md: Zick-Homsy
     # +0.5 % at 20, -2.2 % at 40), so the bar is the spread: within 4 % of the finest
     assert np.max(np.abs(np.array(ks) / ks[-1] - 1)) < 0.04
+
+
+def test_a_permeability_that_is_not_positive_is_refused_in_one_line():
+    """A gap a few voxels across once gave a negative LB k (-6.7 mD*ft); it must stop the stage, not pass."""
+    ok = {"lbm": {"k": 2e-10}, "openfoam": {"k": 2.1e-10}}
+    permeability.check_resolved(ok, 20, 0.04e-3)
+    for bad in (-3e-13, 0.0, float("nan")):
+        with pytest.raises(permeability.FlowError) as err:
+            permeability.check_resolved({"lbm": {"k": bad}}, 3, 0.04e-3)
+        line = str(err.value)
+        assert "\n" not in line and line.startswith("flow.voxel: lbm gave k = ") and "3 voxels high" in line

@@ -158,9 +158,13 @@ def test_the_csv_has_the_bytes_of_the_pre_split_results(tmp_path):
         path = run.workspace.root / "results.csv"
         files.write_csv(path, results.summarize(run))
         # the columns added since come last: 5 grains, none crushed, no fragments; kx/ky (both directions solved)
+        # the initial faces' roughness: NaN, a fake run has no initial_faces.npz
         expected = [HEADER + ",grains,crushed_grains,fragment_volume_fraction,anisotropy,"
-                             "conductivity_without_fines_mD_ft",
-                    *(row + f",5,0,0,{anisotropy},nan" for row in rows)]
+                             "conductivity_without_fines_mD_ft,hold_time_h,initial_Rp_top_mm,initial_Rv_top_mm,"
+                             "initial_Ra_top_mm,initial_Rp_bottom_mm,initial_Rv_bottom_mm,initial_Ra_bottom_mm,"
+                             "plastic_volume_m3",
+                    *(row + f",5,0,0,{anisotropy},nan,0" + ",nan" * 6 + (",0" if rows is COUPLED_ROWS else ",nan")
+                      for row in rows)]
         assert path.read_text() == "\n".join(expected) + "\n"
     assert results.CSV_COLUMNS[:len(HEADER.split(","))] == tuple(HEADER.split(","))
     rigid = results.rows(run)

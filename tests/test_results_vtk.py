@@ -103,8 +103,8 @@ def test_pore_vti_is_the_flow_stage_mask_with_a_darcy_consistent_velocity(tiny_r
     mu = 1e-3  # Pa s, the flow section's default viscosity
     assert velocity[:, 0].mean() == pytest.approx(info["backends"]["lbm"]["kx"] / mu * vtk.REFERENCE_GRADIENT,
                                                   rel=1e-5)
-    assert np.asarray(pore["velocity_along_y"])[:, 1].mean() == pytest.approx(
-        info["backends"]["lbm"]["ky"] / mu * vtk.REFERENCE_GRADIENT, rel=1e-5)
+    # conductivity along x alone by default (flow.directions): no y solve, so no y field either
+    assert "ky" not in info["backends"]["lbm"] and "velocity_along_y" not in pore.array_names
     # the grid lies between the plates, in the grains' frame
     with np.load(_stage(out, "dem-p2") / "dem.npz") as d:
         assert pore.bounds[4] == pytest.approx(float(d["bottom_z"]), abs=1e-12)

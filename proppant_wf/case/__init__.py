@@ -21,7 +21,9 @@ from proppant_wf.case import loading, materials, resources, units
 from proppant_wf.case.loading import key_text, show
 from proppant_wf.chain.rock import DEFAULT_SUPPORT, SUPPORTS  # the FE plate's supports: one definition
 from proppant_wf.chain.rock import PYTHON_ENV as ROCK_PYTHON_ENV
+from proppant_wf.chain.rock_plastic import DruckerPrager
 from proppant_wf.errors import CaseError  # defined in the one error tree (proppant_wf/errors.py), exported here
+from proppant_wf.physics.contact import CONTACT_MODELS
 
 
 @dataclass(frozen=True)
@@ -44,10 +46,10 @@ class Plates:
 class DemControls:
     """LIGGGHTS controls. Defaults are chosen for quasi-static closure; see docs/dem.md."""
 
-    contact_model: str = "hertz"
+    contact_model: str = "hertz"  # or "paper_linear": the paper's springs k_n = A E_a / D (docs/dem.md)
     restitution: float = 0.3  # numerical damping of the contacts; the result is quasi-static
     density_scale: float = 100.0  # mass scaling for quasi-static runs (larger stable time step)
-    timestep_fraction: float = 0.15  # of the Rayleigh time of the smallest grain
+    timestep_fraction: float = 0.15  # of the smallest grain's Rayleigh time (hertz) or 2 sqrt(m/k) (paper_linear)
     force_tolerance: float = 0.01  # |F/F_target - 1| for "reached"
     # kinetic energy / (F_target * mean diameter); rattlers in multilayers keep ~1e-8
     kinetic_energy_tolerance: float = 1e-6
@@ -79,6 +81,8 @@ class Coupling:
     relaxation: float = 1.0  # relaxation factor of the first update at each pressure
     acceleration: bool = True  # Aitken's dynamic relaxation of the later updates (docs/coupling.md)
     rigid_reference: str = "auto"  # "auto" (multilayer packs), "yes", "no": same pack between steel plates
+    # plastic FE plates (chain/rock_plastic.py), set by the plasticity mechanism's apply_to_case, never by the file
+    plasticity: DruckerPrager | None = None
     # no interpreter here: the rock stage's Python comes from $PWF_DOLFINX_PYTHON or is this one (chain/rock.py)
 
     def rock_cells(self, plates: Plates) -> tuple[int, int, int]:
@@ -91,7 +95,6 @@ class Coupling:
 
 FLOW_BACKENDS = ("lbm", "openfoam")
 FLOW_DIRECTIONS = ("x", "y")
-
 # API RP 19D measures conductivity along the fracture in one direction: solve y too only when asked (flow.directions)
 DEFAULT_FLOW_DIRECTIONS = ("x",)
 
@@ -115,16 +118,45 @@ class Flow:
     directions: tuple[str, ...] = DEFAULT_FLOW_DIRECTIONS
     dtype: str = "float64"
     tolerance: float = 1e-5
-    max_steps: int = 200_000
     # LB also stops once the estimated remaining error of k is below this (chain/flow/lbm.remaining_error): k to
     # 0.1 % in ~40 % fewer steps than the change criterion alone (docs/flow.md); None: the change criterion alone
     error_tolerance: float | None = 1e-3
+    max_steps: int = 200_000
     warm_start: bool = True
     viscosity: float = 1e-3  # Pa s (water); k does not depend on it in the Darcy regime
     fit_voxel: bool = True  # adjust the voxel (<= 5 %) so that both faces lie on voxel boundaries
     threads: int | None = None  # None: every core this process may use
     target: str = "auto"  # LB: cpu, gpu or auto (the GPU when cupy sees one)
     extra: dict[str, Any] = field(default_factory=dict)  # always empty; kept because it is in the stage hash
+
+
+SURFACE_TYPES = ("smooth", "self_affine", "file")
+SURFACE_FACES = ("independent", "matched")
+
+
+@dataclass(frozen=True)
+class Surface:
+    """The fracture faces before any load: the case's ``surface:`` section, validated (SI; docs/inputs.md).
+
+    ``smooth`` (flat faces, the default); ``self_affine``: a seeded periodic self-affine face per plate
+    (:mod:`proppant_wf.physics.surfaces`) of RMS height ``rms`` (or the paper's Ra ``ra``), Hurst exponent,
+    cutoff wavelengths, ``faces`` independent (mismatched) or matched (the top face the bottom one moved up by
+    the aperture); ``file``: a measured height map (``.npy``/``.csv``, rows along y) in ``unit``, spanning the
+    plate or tiled at ``spacing``, for the bottom face and, with ``top_file``, the top one (else matched).
+    """
+
+    type: str = "smooth"
+    rms: float | None = None  # m
+    ra: float | None = None  # m, the paper's Ra (Eqs. 8-10, 3 x 3 blocks) of each face on the plate grid
+    hurst: float = 0.8
+    short_cutoff: float = 0.5e-3  # m, shortest wavelength
+    long_cutoff: float = 5e-3  # m, roll-off wavelength
+    seed: int = 1
+    faces: str = "independent"
+    file: str | None = None  # absolute path, inside the case's folder
+    top_file: str | None = None
+    unit: float = 1e-6  # m per height unit of the map files
+    spacing: float | None = None  # m between map samples; None: the map spans the plate
 
 
 @dataclass(frozen=True)
@@ -143,6 +175,10 @@ class Case:
     coupling: Coupling = field(default_factory=Coupling)
     mechanisms: dict[str, Any] = field(default_factory=dict)  # as written; mechanisms.resolve reads it
     flow: Flow = field(default_factory=Flow)
+    # s, the times at each closure pressure after its loading (API RP 19D steps; ascending, > 0): with creep the
+    # chain re-holds the DEM at each; () none. The loading itself (time 0) is always a step.
+    hold: tuple[float, ...] = ()
+    surface: Surface = field(default_factory=Surface)  # rough fracture faces (smooth: flat)
     source: dict[str, Any] = field(default_factory=dict)  # the YAML as read, for provenance
 
     def section(self, name: str) -> Any:
@@ -160,8 +196,8 @@ class Case:
 DEFAULT_PRESSURES = ("6.9 MPa", "13.8 MPa", "27.6 MPa", "41.4 MPa")
 #: Longest case name: it names the run folder (at most 255 bytes), and a sweep's point names are cut to it.
 MAX_NAME_CHARS = 200
-_TOP_KEYS = {"name", "proppant", "concentration", "rock", "plates", "closure_pressures", "dem",
-             "coupling", "mechanisms", "flow"}
+_TOP_KEYS = {"name", "proppant", "concentration", "rock", "plates", "closure_pressures", "hold", "dem",
+             "coupling", "mechanisms", "flow", "surface"}
 
 
 def load(path: str | Path) -> Case:
@@ -173,11 +209,12 @@ def load(path: str | Path) -> Case:
     if not isinstance(data, dict):
         raise CaseError(f"case file {str(path)!r}: must be a mapping of sections, got {type(data).__name__}")
     data.setdefault("name", path.stem)
-    return from_dict(data)
+    return from_dict(data, folder=path.parent)
 
 
-def from_dict(data: dict[str, Any]) -> Case:
-    """Validate a case given as a mapping (the parsed YAML)."""
+def from_dict(data: dict[str, Any], folder: str | Path | None = None) -> Case:
+    """Validate a case given as a mapping (the parsed YAML); ``folder``: the case file's folder, where the files
+    it names (``surface.file``) must lie."""
     if not isinstance(data, dict):
         raise CaseError(f"case: must be a mapping of sections, got {show(data)}")
     key = loading.unknown_key(data, _TOP_KEYS)
@@ -210,8 +247,10 @@ def from_dict(data: dict[str, Any]) -> Case:
         coupling=_coupling(data.get("coupling", {})),
         mechanisms=_mapping(data.get("mechanisms", {}), "mechanisms"),
         flow=_flow(data.get("flow", {})),
+        hold=_hold(data.get("hold", [])),
         source=source,
     )
+    case = _with_surface(case, data.get("surface", "smooth"), folder)
     _check_mechanisms(case)
     refusal = resources.refusal(demand(case))
     if refusal is not None:
@@ -386,6 +425,29 @@ def _plates(value: Any) -> Plates:
     return Plates(**kw)
 
 
+MAX_HOLD = 2000 * 3600.0  # s: twelve weeks, far beyond API RP 19D's 50 h per stress
+MAX_HOLD_TIMES = 12  # each one more DEM (and flow) stage per closure pressure
+
+
+def _hold(value: Any) -> tuple[float, ...]:
+    """``hold:``: one duration (``50 h``) or a list of ascending times at each closure pressure (``[0 h, 5 h,
+    50 h]``); the times after the loading, in s (a leading 0 is the loading step, which every case has)."""
+    items = value if isinstance(value, list) else [value]
+    out: list[float] = []
+    for i, item in enumerate(items):
+        where = f"hold[{i}]" if isinstance(value, list) else "hold"
+        t = _quantity(item, "time", where, 0.0, MAX_HOLD, "h")
+        if t == 0.0 and i == 0:
+            continue
+        if t <= (out[-1] if out else 0.0):
+            raise CaseError(f"{where}: {show(item)} must be larger than the time before (hold times ascend; "
+                            "0 h only first)")
+        out.append(t)
+    if len(out) > MAX_HOLD_TIMES:
+        raise CaseError(f"hold: {len(out)} times after loading is out of range; allowed 1 to {MAX_HOLD_TIMES}")
+    return tuple(out)
+
+
 def _pressures(value: Any) -> tuple[float, ...]:
     if not isinstance(value, list) or not value:
         raise CaseError("closure_pressures: must be a non-empty list of pressures with units, e.g. [6.9 MPa, 6000 psi]")
@@ -406,9 +468,7 @@ def _dem(value: Any) -> DemControls:
     _only(section, "dem", allowed)
     kw: dict[str, Any] = {}
     if "contact_model" in section:
-        if section["contact_model"] != "hertz":
-            raise CaseError(f"dem.contact_model: {show(section['contact_model'])} is not available; allowed: hertz")
-        kw["contact_model"] = section["contact_model"]
+        kw["contact_model"] = _choice(section["contact_model"], "dem.contact_model", CONTACT_MODELS)
     for key, lo, hi in (("restitution", 0.05, 0.95), ("density_scale", 1.0, 1e4), ("timestep_fraction", 0.01, 0.3),
                         ("force_tolerance", 1e-4, 0.05), ("kinetic_energy_tolerance", 1e-14, 1e-4)):
         if key in section:
@@ -438,7 +498,7 @@ def _coupling(value: Any) -> Coupling:
     if "python" in section:  # it named the rock stage's interpreter: a shared case file must not choose a program
         raise CaseError(f"coupling.python: {show(section['python'])} is not allowed: a case file cannot choose a "
                         f"program to run; set {ROCK_PYTHON_ENV} to the Python with dolfinx instead")
-    allowed = {f.name for f in dataclasses.fields(Coupling)}
+    allowed = {f.name for f in dataclasses.fields(Coupling)} - {"plasticity"}  # that one: mechanisms.plasticity
     _only(section, "coupling", allowed)
     kw: dict[str, Any] = {}
     for key in ("enabled", "acceleration"):
@@ -514,6 +574,108 @@ def _flow(value: Any) -> Flow:
     if "viscosity" in section:
         kw["viscosity"] = _quantity(section["viscosity"], "viscosity", "flow.viscosity", 1e-5, 10.0, "cP")
     return Flow(**kw)
+
+
+def _with_surface(case: Case, value: Any, folder: str | Path | None) -> Case:
+    """The case with its ``surface:`` section, on a plate grid (``dem.plate_cells``) that resolves the short
+    cutoff: raised to it when the case left the grid at its default, refused when the case set a coarser one."""
+    surface = _surface(value, folder, case.plates)
+    if surface.type != "self_affine":
+        return dataclasses.replace(case, surface=surface)
+    from proppant_wf.physics.surfaces import required_cells
+
+    need = max(required_cells(case.plates.length_x, surface.short_cutoff),
+               required_cells(case.plates.length_y, surface.short_cutoff))
+    dem = case.dem
+    if dem.plate_cells < need:
+        if "plate_cells" in (case.source.get("dem") or {}):
+            raise CaseError(f"dem.plate_cells: {dem.plate_cells} cannot resolve surface.short_cutoff "
+                            f"({surface.short_cutoff * 1e3:g} mm); allowed {need} to 200")
+        if need > 200:
+            raise CaseError(f"surface.short_cutoff: {surface.short_cutoff * 1e3:g} mm needs {need} plate cells "
+                            "per side; allowed up to 200 (a longer short cutoff)")
+        dem = dataclasses.replace(dem, plate_cells=need)
+    return dataclasses.replace(case, surface=surface, dem=dem)
+
+
+_SURFACE_FIELDS = {"self_affine": {"type", "rms", "ra", "hurst", "short_cutoff", "long_cutoff", "seed", "faces"},
+                   "file": {"type", "file", "top_file", "unit", "spacing"}, "smooth": {"type"}}
+
+
+def _surface(value: Any, folder: str | Path | None, plates: Plates) -> Surface:
+    """The ``surface:`` section (its fields: :class:`Surface`)."""
+    if isinstance(value, str):
+        value = {"type": value}
+    section = _mapping(value, "surface")
+    kind = _choice(section.get("type", "smooth"), "surface.type", SURFACE_TYPES)
+    _only(section, "surface", _SURFACE_FIELDS[kind])
+    if kind == "smooth":
+        return Surface()
+    if kind == "file":
+        return _surface_file(section, folder, plates)
+    if ("rms" in section) == ("ra" in section):
+        raise CaseError("surface.rms: give exactly one of surface.rms (RMS height) or surface.ra (the paper's Ra)")
+    size = min(plates.length_x, plates.length_y)
+    kw: dict[str, Any] = {"type": kind}
+    for key in ("rms", "ra"):
+        if key in section:
+            kw[key] = _quantity(section[key], "length", f"surface.{key}", 0.01e-6, 1e-3, "um")
+    if "hurst" in section:
+        kw["hurst"] = _number(section["hurst"], "surface.hurst", 0.05, 1.0)
+    short = section.get("short_cutoff", f"{Surface.short_cutoff * 1e3:g} mm")
+    kw["short_cutoff"] = _quantity(short, "length", "surface.short_cutoff", 10e-6, size, "mm")
+    long = section.get("long_cutoff", f"{Surface.long_cutoff * 1e3:g} mm")
+    kw["long_cutoff"] = _quantity(long, "length", "surface.long_cutoff", kw["short_cutoff"], 1.0, "mm")
+    if "seed" in section:
+        kw["seed"] = _integer(section["seed"], "surface.seed", 0, 2**31 - 1)
+    if "faces" in section:
+        kw["faces"] = _choice(section["faces"], "surface.faces", SURFACE_FACES)
+    return Surface(**kw)
+
+
+def _surface_file(section: dict[str, Any], folder: str | Path | None, plates: Plates) -> Surface:
+    """``surface: {type: file, ...}``: the map files, inside the case's folder, read once here to check them."""
+    from proppant_wf.physics.surfaces import read_height_map
+
+    if "file" not in section:
+        raise CaseError("surface.file: missing; name the height map (.npy or .csv) relative to the case's folder")
+    lengths = units.UNITS["length"]
+    unit = section.get("unit")
+    if not isinstance(unit, str) or unit not in lengths:
+        raise CaseError(f"surface.unit: {show(unit)} is not a length unit of the map's heights; "
+                        f"allowed: {', '.join(lengths)}")
+    kw: dict[str, Any] = {"type": "file", "unit": lengths[unit]}
+    for key in ("file", "top_file"):
+        if key not in section:
+            continue
+        path = _inside_folder(section[key], folder, f"surface.{key}")
+        try:
+            read_height_map(path)
+        except (OSError, ValueError) as exc:
+            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+            raise CaseError(f"surface.{key}: {show(section[key])} {loading.one_line(reason, 100)}") from None
+        kw[key] = str(path)
+    if "spacing" in section:
+        kw["spacing"] = _quantity(section["spacing"], "length", "surface.spacing", 0.01e-6,
+                                  max(plates.length_x, plates.length_y), "um")
+    return Surface(**kw)
+
+
+def _inside_folder(value: Any, folder: str | Path | None, field_name: str) -> Path:
+    """A file named relative to the case's folder that stays inside it (as a study's ledger does)."""
+    if not isinstance(value, str) or not value or Path(value).is_absolute():
+        raise CaseError(f"{field_name}: {show(value)} must be a file named relative to the case's folder")
+    if folder is None:
+        raise CaseError(f"{field_name}: {show(value)} needs the case's folder; load the case from its file")
+    root = Path(folder)
+    path = root / value
+    try:
+        inside = path.resolve().is_relative_to(root.resolve())
+    except (OSError, ValueError, RuntimeError):  # a NUL in the name, a symlink loop
+        inside = False
+    if not inside:
+        raise CaseError(f"{field_name}: {show(value)} leaves the case's folder; put the file beside the case")
+    return path.resolve()
 
 
 # --- field checks --------------------------------------------------------------------------------------

@@ -5,9 +5,11 @@ give, the value is marked ``# not in the paper`` with its source, so that nobody
 calibrated one.
 
 Contact stiffness.  The paper's PFC3D contacts are linear springs, k_n = A·E_a/D (Eq. 2), with the
-apparent modulus E_a of Tables 1 and 3 (0.35 GPa ceramic, 0.2 GPa sand) — not a Young's modulus.
-The DEM stage's default Hertz contact needs the grains' real Young's modulus instead; those moduli
-are textbook values for sintered ceramic and quartz, not calibrated against the paper's data.
+apparent modulus E_a of Tables 1 and 3 (0.35 GPa ceramic, 0.2 GPa sand) — not a Young's modulus; the
+DEM uses them (``apparent_modulus``, ``stiffness_ratio``) with ``dem.contact_model: paper_linear``
+(physics/contact.py, docs/dem.md). The DEM stage's default Hertz contact needs the grains' real Young's
+modulus instead; those moduli are textbook values for sintered ceramic and quartz, not calibrated
+against the paper's data.
 """
 
 from __future__ import annotations
@@ -27,8 +29,8 @@ class Proppant:
     name: str
     youngs_modulus: float  # Pa, for the Hertz contact
     poisson_ratio: float
-    apparent_modulus: float  # Pa, E_a of paper Eq. 2 (linear contact)
-    stiffness_ratio: float  # k_n/k_s
+    apparent_modulus: float  # Pa, E_a of paper Eq. 2 (the paper_linear contact law)
+    stiffness_ratio: float  # k_n/k_s (paper_linear)
     friction: float  # grain-grain and grain-wall Coulomb coefficient
     density: float  # kg/m^3, grain density
     crushing_strength: float | None = None  # Pa, characteristic stress of paper Eq. 5
@@ -81,15 +83,21 @@ ROCKS: dict[str, Rock] = {
 
 # US sieve openings in metres (ASTM E11), the classic values the paper's "0.42 to 0.84 mm" uses.
 SIEVE_OPENING: dict[int, float] = {
-    16: 1.19e-3, 20: 0.841e-3, 30: 0.595e-3, 40: 0.420e-3, 50: 0.297e-3,
-    70: 0.210e-3, 100: 0.149e-3, 140: 0.105e-3,
+    12: 1.68e-3, 14: 1.41e-3, 16: 1.19e-3, 18: 1.00e-3, 20: 0.841e-3, 30: 0.595e-3, 40: 0.420e-3,
+    50: 0.297e-3, 60: 0.250e-3, 70: 0.210e-3, 80: 0.177e-3, 100: 0.149e-3, 140: 0.105e-3,
 }
 
 # Sieve designations a case may name: coarse mesh / fine mesh, and the sieve that splits the range.
+# The splitting sieve is the one of SIEVE_OPENING nearest the geometric mean of the range's two openings
+# (20/40 -> 30, 30/50 -> 40, 40/70 -> 50 as before; 12/18 -> 14, 16/20 -> 18, 16/30 -> 20, 40/80 -> 50).
 SIEVES: dict[str, tuple[int, int, int]] = {
+    "12/18": (12, 18, 14),
+    "16/20": (16, 20, 18),
+    "16/30": (16, 30, 20),
     "20/40": (20, 40, 30),
     "30/50": (30, 50, 40),
     "40/70": (40, 70, 50),
+    "40/80": (40, 80, 50),
     "100": (70, 140, 100),  # "100 mesh" sand is sold as 70/140
 }
 

@@ -53,6 +53,7 @@ File formats (all npz, SI units) are listed in docs/coupling.md.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import shutil
 import time
 from collections.abc import Callable
@@ -66,7 +67,7 @@ import numpy as np
 from proppant_wf.case import Case
 from proppant_wf.chain import dem, rock
 from proppant_wf.chain.pack import Pack
-from proppant_wf.physics import fracture, hertz, surfaces
+from proppant_wf.physics import contact, fracture, hertz, surfaces
 from proppant_wf.physics.interpolation import bilinear
 from proppant_wf.workflow.workspace import StageRecord, Workspace, atomic_save_npz, data_hash
 
@@ -114,6 +115,8 @@ def hashed_inputs(case: Case) -> dict[str, Any]:
     """What the coupled stages read from the case (the interpreter's path is not part of the result)."""
     section = case.section("coupling")
     section.pop("python", None)
+    if section.get("plasticity") is None:  # elastic plates: the keys of before
+        section.pop("plasticity", None)
     return {"coupling": section, "rock_cells": list(case.coupling.rock_cells(case.plates))}
 
 
@@ -178,14 +181,74 @@ def _subcell_g(s: np.ndarray, a: float, b: float) -> np.ndarray:
     return 1.0 - a * np.sin(np.pi * s) ** 2 - b * np.sin(2.0 * np.pi * s) ** 2
 
 
-def _rock_args(case: Case, st: Settings, points: np.ndarray, forces: np.ndarray, youngs: float | None = None
-               ) -> dict[str, Any]:
+def _rock_args(case: Case, st: Settings, points: np.ndarray, forces: np.ndarray, youngs: float | None = None,
+               plastic_state: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
     return dict(length_x=case.plates.length_x, length_y=case.plates.length_y, thickness=case.plates.thickness,
                 cells=np.array(st.cells), grading=st.grading, youngs_modulus=youngs or case.rock.youngs_modulus,
                 poisson_ratio=case.rock.poisson_ratio, support=st.support,
                 contact_points=np.asarray(points, float).reshape(-1, 2),
                 contact_forces=np.asarray(forces, float).reshape(-1, 3),
-                patch_radius=np.full(len(points), st.patch_radius))
+                patch_radius=np.full(len(points), st.patch_radius)) | _plastic_args(case, plastic_state)
+
+
+def _plastic_args(case: Case, state: dict[str, np.ndarray] | None) -> dict[str, Any]:
+    """A plastic plate's rock-input keys (none for elastic plates): the case's Drucker–Prager rock
+    (``coupling.plasticity``, from the plasticity mechanism) and the plastic state its load step starts from
+    (``None``: virgin rock). The kernel's unit loads run on the same (B-bar) plate and stay elastic."""
+    rock_pl = case.coupling.plasticity
+    if rock_pl is None:
+        return {}
+    args = {"cohesion": rock_pl.cohesion, "friction_angle": rock_pl.friction_angle,
+            "tensile_strength": rock_pl.tensile_strength}
+    if state is not None:
+        args |= {"initial_plastic_strain": state["strain"], "initial_equivalent_plastic_strain": state["equivalent"]}
+    return args
+
+
+PLASTIC_KEYS = {"strain": "plastic_state_strain", "equivalent": "plastic_state_equivalent"}
+
+
+def plastic_state(coupling_npz: Path) -> dict[str, dict[str, np.ndarray]] | None:
+    """Each plate's converged plastic state in a rock iteration's ``coupling.npz`` (None: elastic plates), the
+    start of the next closure pressure's load step."""
+    with np.load(coupling_npz) as c:
+        if f"top_{PLASTIC_KEYS['strain']}" not in c.files:
+            return None
+        return {plate: {k: c[f"{plate}_{name}"] for k, name in PLASTIC_KEYS.items()} for plate in PLATES}
+
+
+def _previous_plastic_state(previous: StageRecord | None) -> tuple[dict[str, dict[str, np.ndarray]] | None,
+                                                                   dict[str, str]]:
+    """Plastic plates: the previous pressure's converged plastic state, which every rock iteration of this
+    pressure starts from, and its part of their stage key (none for elastic plates or the first step)."""
+    plastic = None if previous is None else plastic_state(previous.path(ROCK_OUTPUT))
+    return plastic, ({} if plastic is None else {"plastic_state": _state_hash(plastic)})
+
+
+def _state_hash(state: dict[str, dict[str, np.ndarray]]) -> str:
+    """SHA-256 of the plastic state's arrays (their bytes: JSON would spell out a million floats)."""
+    digest = hashlib.sha256()
+    for plate in sorted(state):
+        for key in sorted(state[plate]):
+            arr = np.ascontiguousarray(state[plate][key], dtype=np.float64)
+            digest.update(f"{plate}/{key}/{arr.shape}".encode())
+            digest.update(arr.tobytes())
+    return digest.hexdigest()
+
+
+def _plastic_fields(out: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """A plastic plate's entries of ``coupling.npz``: the state for the next pressure, the face map of the
+    equivalent plastic strain (``<plate>_plastic_strain``, on the face nodes) and the plastic volume."""
+    fields: dict[str, Any] = {}
+    for plate in PLATES:
+        fe = out[plate]
+        if "plastic_state_strain" not in fe:
+            continue
+        fields |= {f"{plate}_{name}": fe[name] for name in PLASTIC_KEYS.values()}
+        fields |= {f"{plate}_plastic_strain": fe["plastic_strain_face"],
+                   f"{plate}_plastic_volume": np.float64(fe["plastic_volume"]),
+                   f"{plate}_plastic_iterations": np.int64(fe["plastic_iterations"])}
+    return fields
 
 
 def _run_rock(jobs: dict[str, dict[str, Any]], root: Path, python: str | None) -> dict[str, dict[str, Any]]:
@@ -378,13 +441,15 @@ def plate_response(step: DemStep, plate: str, loads: ContactLoads, fe: dict[str,
     near = _grains_near(step, plate, loads.grain, lx, ly)
     near_xy = np.mod(step.data["position"][:, :2], [lx, ly])[near]
     normal = -loads.force[:, 2]
-    # the plate under each contact without the contact's own FE response; under the other grains the FE field
+    # the plate under each contact without the contact's own FE response (Hertz holds it); under the other grains
+    # the FE field. paper_linear: a rigid-wall spring holds none of it, so the own FE response stays in the surface
     own = normal * kernel.self_compliance(loads.xy[:, 0], loads.xy[:, 1])
-    others = bilinear(face_x, face_y, face_u[:, :, 2], loads.xy[:, 0], loads.xy[:, 1]) + own
+    indents = contact.wall_contact_indents_plate(case.dem.contact_model)
+    others = bilinear(face_x, face_y, face_u[:, :, 2], loads.xy[:, 0], loads.xy[:, 1]) + (own if indents else 0.0)
     near_u = bilinear(face_x, face_y, face_u[:, :, 2], near_xy[:, 0], near_xy[:, 1])
     surface = PlateSurface(np.vstack([loads.xy, near_xy]), np.concatenate([others, near_u]),
                            np.concatenate([loads.grain, near]))
-    hertz_plate = share * hertz.hertz_approach(normal, step.data["radius"][loads.grain], e_star)
+    hertz_plate = share * hertz.hertz_approach(normal, step.data["radius"][loads.grain], e_star) * indents
     embedded = others - hertz_plate  # face u_z under each grain: field of the others + own Hertz indentation
     rough = surfaces.roughness(face_x, face_y, face_u[:, :, 2], loads.xy, embedded)
     fields = {
@@ -419,7 +484,8 @@ def next_plate_surface(step: DemStep, responses: dict[str, PlateResponse], lx: f
     return heights, change
 
 
-def rock_iteration(directory: Path, case: Case, kernel: Kernel, dem_dir: Path) -> dict[str, Any]:
+def rock_iteration(directory: Path, case: Case, kernel: Kernel, dem_dir: Path,
+                   plastic: dict[str, dict[str, np.ndarray]] | None = None) -> dict[str, Any]:
     """The rock side of one coupling iteration, written to ``coupling.npz`` (docs/coupling.md):
 
     1. the DEM run's contact loads on each plate (:func:`contact_loads`; data DEM -> FE);
@@ -427,13 +493,17 @@ def rock_iteration(directory: Path, case: Case, kernel: Kernel, dem_dir: Path) -
     3. each plate's response (:func:`plate_response`): the plate surface under the grains, the Hertz
        indentation, Rp/Rv/Ra; the aperture from both faces' mean lines;
     4. the plate surface for the next DEM run and its residual (:func:`next_plate_surface`; data FE -> DEM).
+
+    Plastic plates start from ``plastic`` (each plate's state at the previous closure pressure; None: virgin) at
+    every iteration of a pressure: the iterations are fixed-point iterates of one load step.
     """
     st = settings(case)
     lx, ly = case.plates.length_x, case.plates.length_y
     step = read_dem_step(dem_dir)
     loads = {plate: contact_loads(step, plate, lx, ly) for plate in PLATES}
     start = time.perf_counter()
-    out = _run_rock({plate: _rock_args(case, st, loads[plate].xy, loads[plate].force) for plate in PLATES},
+    out = _run_rock({plate: _rock_args(case, st, loads[plate].xy, loads[plate].force,
+                                       plastic_state=(plastic or {}).get(plate)) for plate in PLATES},
                     directory, st.python)
     rock_seconds = time.perf_counter() - start
     responses = {plate: plate_response(step, plate, loads[plate], out[plate], kernel, case) for plate in PLATES}
@@ -459,11 +529,14 @@ def rock_iteration(directory: Path, case: Case, kernel: Kernel, dem_dir: Path) -
                "next_shift_bottom": np.float64(responses["bottom"].mean_uz),
                "next_shift_top": np.float64(responses["top"].mean_uz),
                "surface_change": np.float64(surface_change)}
+    result |= _plastic_fields(out)
     atomic_save_npz(directory / ROCK_OUTPUT, **result)
     return {"aperture": aperture, "transducer_width": transducer, "rock_seconds": rock_seconds,
             "surface_change": surface_change, "ra_top": responses["top"].roughness.ra,
             "ra_bottom": responses["bottom"].roughness.ra, "contacts_top": int(len(loads["top"].xy)),
-            "contacts_bottom": int(len(loads["bottom"].xy)), "multi_contacts": _multi_contacts(data)}
+            "contacts_bottom": int(len(loads["bottom"].xy)), "multi_contacts": _multi_contacts(data)} | {
+            f"plastic_volume_{p}": float(result[f"{p}_plastic_volume"])
+            for p in PLATES if f"{p}_plastic_volume" in result}
 
 
 def _multi_contacts(data: dict[str, np.ndarray]) -> int:
@@ -602,6 +675,7 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
     else:  # the previous pressure's plates as they are (scaling them by p / p_prev fails when the contacts change)
         plates = next_plates(previous.path(ROCK_OUTPUT))
         grains_now, dem_prev = plate_grains(previous.path(ROCK_OUTPUT)), previous.directory
+    plastic, plastic_key = _previous_plastic_state(previous)
     chain: list[StageRecord] = [upstream, kernel_stage_record]
     rows: list[dict[str, Any]] = []
     omega, residual_prev = 1.0, None
@@ -615,8 +689,9 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
                                                                       edits=edits if k == 0 else None, watch=log),
             outputs=list(dem.OUTPUTS))
         rock_record = inner.stage(
-            f"rock-{tag}-i{k}", inputs=base_inputs | {"iteration": k}, upstream=[dem_record, kernel_stage_record],
-            run=lambda d, dd=dem_record.directory: rock_iteration(d, case, kernel, dd), outputs=[ROCK_OUTPUT])
+            f"rock-{tag}-i{k}", inputs=base_inputs | {"iteration": k} | plastic_key,
+            upstream=[dem_record, kernel_stage_record],
+            run=lambda d, dd=dem_record.directory: rock_iteration(d, case, kernel, dd, plastic), outputs=[ROCK_OUTPUT])
         info_d, info_r = dem_record.info, rock_record.info
         change = abs(info_r["aperture"] - rows[-1]["aperture"]) if rows else float("nan")
         # the width change of a full step: the step to this iteration's plates was omega times the residual
@@ -661,6 +736,7 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
              "coupling_residual": final["residual"], "rock_seconds": float(sum(r["rock_seconds"] for r in rows)),
              "dem_seconds": float(sum(r["dem_seconds"] for r in rows)),
              "kernel_self_compliance": kernel_stage_record.info["self_compliance"]}
+    info |= {key: value for key, value in rock_record.info.items() if key.startswith("plastic_volume_")}
     return info
 
 

@@ -20,10 +20,12 @@ the step used, as flat patches (the periodic Voronoi cells of points near each p
 plate_shift_top`` (the constants the coupling took off each face, so that the DEM's plate z is the aperture;
 docs/coupling.md).
 
-Contact law: Hertz (``pair_style gran model hertz``) between grains and between grains and plates,
-with the grains' and the plate's Young's moduli and Poisson's ratios (atom type 1 = grains, type 2 =
-plate material). The Hertz overlap at a grain-plate contact *is* the local indentation of the plate
-(embedment at the scale of one contact); see docs/dem.md.
+Contact law (``dem.contact_model``, docs/dem.md "Contact laws"): ``hertz`` (``pair_style gran model hertz``)
+between grains and between grains and plates, with the grains' and the plate's Young's moduli and Poisson's
+ratios (atom type 1 = grains, type 2 = plate material); the Hertz overlap at a grain-plate contact *is* the local
+indentation of the plate (embedment at the scale of one contact). ``paper_linear``: the paper's linear springs
+k_n = A E_a / D (Eq. 2, physics/contact.py; ``model hooke/stiffness``) with one atom type per grain size class
+(:class:`SizeClasses`) and the plate type after them; the plate is rigid, the whole spring is the grain's.
 """
 
 from __future__ import annotations
@@ -45,10 +47,76 @@ from proppant_wf.chain.pack import Pack
 from proppant_wf.chain.solver_process import run_solver
 from proppant_wf.chain.watch import LogWatch
 from proppant_wf.errors import DemError, SolverError  # SolverError: its old home was here
+from proppant_wf.physics import contact
+from proppant_wf.physics.fragments import FRAGMENT_RADII, FRAGMENT_SCALE
 from proppant_wf.workflow.workspace import atomic_save_npz, atomic_write_text
 
 TEMPLATES = Path(__file__).resolve().parents[1] / "templates" / "liggghts"
-GRAIN_TYPE, PLATE_TYPE = 1, 2
+GRAIN_TYPE, PLATE_TYPE = 1, 2  # the Hertz law's atom types (paper_linear: SizeClasses)
+MAX_SIZE_CLASSES = 8  # grain atom types of the paper_linear law (k_n per type pair: n^2 numbers)
+CLASS_RATIO = 1.02  # r_hi / r_lo of one class that needs no more classes: wall stiffness within 1 %
+
+
+@dataclass(frozen=True)
+class SizeClasses:
+    """Grain atom types by radius: class ``i`` holds the radii in [edges[i], edges[i+1]) and its springs use
+    ``radii[i]``.
+
+    ``hertz``: one class (type 1; Hertz takes each grain's own radius), plate type 2. ``paper_linear``: the plate is
+    type 1 and class ``i`` type ``i + 2`` (LIGGGHTS refuses a run whose smallest type in use is not 1, and a
+    size class may be empty; the plates are always there); geometric classes over the case's radii, each spring
+    radius the harmonic mean ``2 a b / (a + b)`` of its bounds, so that a wall stiffness ``pi R E_a`` is off by at
+    most ``(q - 1)/(q + 1)`` for a class ratio ``q = b/a``; radii outside the bounds take the end class
+    (:meth:`stiffness_error` reports what that costs).
+    """
+
+    edges: np.ndarray
+    radii: np.ndarray
+    plate_first: bool = False
+
+    @property
+    def count(self) -> int:
+        return int(self.radii.size)
+
+    @property
+    def plate_type(self) -> int:
+        return 1 if self.plate_first else self.count + 1
+
+    @property
+    def types(self) -> int:
+        """Atom types in all: the classes and the plate."""
+        return self.count + 1
+
+    def class_of(self, radius) -> np.ndarray:
+        """The class index (0-based) of each radius."""
+        return np.clip(np.searchsorted(self.edges[1:-1], np.asarray(radius, float), side="right"), 0, self.count - 1)
+
+    def type_of(self, radius) -> np.ndarray:
+        """The atom type of each radius."""
+        return self.class_of(radius) + (2 if self.plate_first else 1)
+
+    def spring_radius(self, radius) -> np.ndarray:
+        """The radius the springs of a grain of ``radius`` use (its class's)."""
+        return self.radii[self.class_of(radius)]
+
+    def stiffness_error(self, radius) -> float:
+        """Largest relative error of a grain's wall stiffness ``pi R E_a`` from its class (0 for no grains)."""
+        radius = np.asarray(radius, float)
+        return float(np.max(np.abs(self.spring_radius(radius) / radius - 1.0))) if radius.size else 0.0
+
+
+def size_classes(case: Case) -> SizeClasses:
+    """The case's grain size classes: fixed by the case (not the pack), because LIGGGHTS keeps the number of atom
+    types through every restart; with ``crushing`` they reach down to the first fragments of the smallest grain."""
+    dist = case.size_distribution
+    lo, hi = dist.d_min / 2.0, dist.d_max / 2.0
+    if case.dem.contact_model == contact.HERTZ:
+        return SizeClasses(np.array([lo, hi]), np.array([0.5 * (lo + hi)]))
+    if case.mechanisms.get("crushing") not in (None, False):
+        lo *= FRAGMENT_SCALE * min(FRAGMENT_RADII)  # fragments of fragments take the smallest class
+    n = int(min(MAX_SIZE_CLASSES, max(1, math.ceil(math.log(hi / lo) / math.log(CLASS_RATIO) - 1e-9))))
+    edges = np.geomspace(lo, hi, n + 1)
+    return SizeClasses(edges, 2.0 * edges[:-1] * edges[1:] / (edges[:-1] + edges[1:]), plate_first=True)
 
 
 @dataclass(frozen=True)
@@ -80,12 +148,28 @@ def rayleigh_time(radius: float, density: float, youngs_modulus: float, poisson_
     return math.pi * radius * math.sqrt(density / shear) / (0.1631 * poisson_ratio + 0.8766)
 
 
+def linear_critical_step(mass: float, stiffness: float) -> float:
+    """Stability bound ``2 sqrt(m / k)`` of the explicit time step for a mass on a linear spring (s)."""
+    return 2.0 * math.sqrt(mass / stiffness)
+
+
+def critical_step(case: Case, radii: np.ndarray) -> float:
+    """The law's time scale of the smallest grain (scaled density): the Rayleigh time (Hertz), or the linear bound
+    on its stiffest spring, the wall's ``pi R E_a`` with its class's radius (paper_linear)."""
+    grain = case.proppant
+    density = grain.density * case.dem.density_scale
+    r_min = float(radii.min())
+    if case.dem.contact_model == contact.HERTZ:
+        return rayleigh_time(r_min, density, grain.youngs_modulus, grain.poisson_ratio)
+    stiffness = contact.wall_stiffness(size_classes(case).spring_radius(r_min), grain.apparent_modulus)
+    return linear_critical_step(density * 4.0 / 3.0 * math.pi * r_min**3, float(stiffness))
+
+
 def step_settings(case: Case, radii: np.ndarray, closure_pressure: float) -> StepSettings:
     """Time step, skin, servo speed and hold scales for one closure pressure."""
-    dem, grain = case.dem, case.proppant
-    density = grain.density * dem.density_scale
+    dem = case.dem
     r_min = float(radii.min())
-    dt = dem.timestep_fraction * rayleigh_time(r_min, density, grain.youngs_modulus, grain.poisson_ratio)
+    dt = dem.timestep_fraction * critical_step(case, radii)
     skin = 0.5 * r_min
     # LIGGGHTS requires vel_max < skin / (2 dt) for its neighbour lists to stay valid
     velocity = min(dem.servo_velocity, 0.5 * skin / (2.0 * dt))
@@ -105,17 +189,20 @@ def step_settings(case: Case, radii: np.ndarray, closure_pressure: float) -> Ste
 
 # --- inputs ---------------------------------------------------------------------------------------------
 
-def write_grains(path: Path, pack: Pack, density: float) -> None:
-    """LIGGGHTS data file of the grains (atom style granular: id type diameter density x y z)."""
+def write_grains(path: Path, pack: Pack, density: float, classes: SizeClasses | None = None) -> None:
+    """LIGGGHTS data file of the grains (atom style granular: id type diameter density x y z); ``classes``: the
+    atom type of each grain by its radius (None: all type 1, plate type 2)."""
     z_lo, z_hi = box_z(pack)
+    types = np.full(pack.count, GRAIN_TYPE) if classes is None else classes.type_of(pack.radii)
+    n_types = PLATE_TYPE if classes is None else classes.types
     lines = [
-        "proppant_wf grains", "", f"{pack.count} atoms", "2 atom types", "",
+        "proppant_wf grains", "", f"{pack.count} atoms", f"{n_types} atom types", "",
         f"0 {exact(pack.length_x)} xlo xhi", f"0 {exact(pack.length_y)} ylo yhi",
         f"{exact(z_lo)} {exact(z_hi)} zlo zhi", "",
         "Atoms", "",
     ]
-    for k, ((x, y, z), r) in enumerate(zip(pack.centers, pack.radii, strict=True), start=1):
-        lines.append(f"{k} {GRAIN_TYPE} {exact(2 * r)} {exact(density)} {exact(x)} {exact(y)} {exact(z)}")
+    for k, ((x, y, z), r, kind) in enumerate(zip(pack.centers, pack.radii, types, strict=True), start=1):
+        lines.append(f"{k} {int(kind)} {exact(2 * r)} {exact(density)} {exact(x)} {exact(y)} {exact(z)}")
     atomic_write_text(path, "\n".join(lines) + "\n")
 
 
@@ -148,17 +235,16 @@ def render_deck(case: Case, settings: StepSettings, tag: str, top_z: float, rest
     edits included right after the restart, chain/grains.py)."""
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), undefined=jinja2.StrictUndefined,
                              keep_trailing_newline=True)
-    grain, rock, dem = case.proppant, case.rock, case.dem
-    pair = [dem.restitution] * 4
-    friction = [grain.friction] * 4
+    dem = case.dem
+    classes = size_classes(case)
     return env.get_template("closure.in.j2").render(
         restart=restart,
         data_file="grains.data",
         skin=exact(settings.skin),
-        youngs_modulus=[exact(grain.youngs_modulus), exact(rock.youngs_modulus)],
-        poisson_ratio=[exact(grain.poisson_ratio), exact(rock.poisson_ratio)],
-        restitution=[exact(v) for v in pair],
-        friction=[exact(v) for v in friction],
+        contact_model=dem.contact_model,
+        contact_style="hertz" if dem.contact_model == contact.HERTZ else "hooke/stiffness",
+        contact_law=contact_law_lines(case, classes),
+        plate_type=classes.plate_type,
         timestep=exact(settings.timestep),
         tag=tag,
         bottom_stl="bottom.stl",
@@ -184,6 +270,52 @@ def render_deck(case: Case, settings: StepSettings, tag: str, top_z: float, rest
         curvature="1e-4" if settle else None,
         edits_file=edits_file,
     )
+
+
+def contact_law_lines(case: Case, classes: SizeClasses) -> list[str]:
+    """The deck's material lines of the case's contact law (``fix property/global``, every atom type pair).
+
+    ``hertz``: Young's moduli and Poisson's ratios of grain (type 1) and plate (type 2), restitution and friction.
+    ``paper_linear``: k_n and k_t = k_n / (k_n/k_s) of paper Eq. 2 for each pair of size classes and each class on
+    the plate (physics/contact.py), and the normal and tangential damping rates (1/s; LIGGGHTS multiplies them by
+    the pair's effective mass) that give each pair of class grains the case's ``dem.restitution``."""
+    grain, rock, dem = case.proppant, case.rock, case.dem
+    n = classes.types
+
+    def matrix(name: str, values: np.ndarray) -> str:
+        return f"fix {name} all property/global {name} peratomtypepair {n} " + " ".join(map(exact, values.ravel()))
+
+    friction = f"fix m4 all property/global coefficientFriction peratomtypepair {n} " + " ".join(
+        [exact(grain.friction)] * n * n)
+    if dem.contact_model == contact.HERTZ:
+        return [f"fix m1 all property/global youngsModulus peratomtype {exact(grain.youngs_modulus)} "
+                f"{exact(rock.youngs_modulus)}",
+                f"fix m2 all property/global poissonsRatio peratomtype {exact(grain.poisson_ratio)} "
+                f"{exact(rock.poisson_ratio)}",
+                "fix m3 all property/global coefficientRestitution peratomtypepair 2 "
+                + " ".join([exact(dem.restitution)] * 4), friction]
+    r = np.insert(classes.radii, 0, np.inf)  # type 1, the plate: a grain of infinite radius and mass
+    mass = grain.density * dem.density_scale * 4.0 / 3.0 * math.pi * classes.radii**3
+    m = np.insert(mass, 0, np.inf)
+    ri, rj = np.meshgrid(r, r, indexing="ij")
+    mi, mj = np.meshgrid(m, m, indexing="ij")
+    with np.errstate(invalid="ignore", divide="ignore"):  # the plate's inf: the wall branch is taken there
+        kn = np.where(np.isinf(ri) | np.isinf(rj), contact.wall_stiffness(np.minimum(ri, rj), grain.apparent_modulus),
+                      contact.pair_stiffness(ri, rj, grain.apparent_modulus))
+        meff = np.where(np.isinf(mi), mj, np.where(np.isinf(mj), mi, mi * mj / (mi + mj)))
+    kn[0, 0] = kn[0, -1]  # plate on plate: never in contact, any positive value
+    meff[0, 0] = mass[-1]
+    kt = kn / grain.stiffness_ratio
+    zeta = damping_ratio(dem.restitution)
+    return [friction, matrix("kn", kn), matrix("kt", kt), matrix("gamman", 2.0 * zeta * np.sqrt(kn / meff)),
+            matrix("gammat", 2.0 * zeta * np.sqrt(kt / meff))]
+
+
+def damping_ratio(restitution: float) -> float:
+    """Damping ratio of a linear spring-dashpot whose normal restitution is ``restitution``:
+    ``-ln e / sqrt(pi^2 + ln^2 e)``."""
+    log_e = math.log(restitution)
+    return -log_e / math.sqrt(math.pi**2 + log_e**2)
 
 
 # --- running ------------------------------------------------------------------------------------------
@@ -493,7 +625,8 @@ def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, t
     settings = step_settings(case, pack.radii, closure_pressure)
     cells = case.dem.plate_cells
     if previous is None:
-        write_grains(directory / "grains.data", pack, case.proppant.density * case.dem.density_scale)
+        write_grains(directory / "grains.data", pack, case.proppant.density * case.dem.density_scale,
+                     size_classes(case))
         top_z = pack.top + case.dem.clearance
         restart = None
     else:
@@ -511,8 +644,9 @@ def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, t
                            patch_triangles(plates.bottom_points, plates.bottom_heights, lx, ly))
         write_triangle_stl(directory / "top.stl", patch_triangles(plates.top_points, plates.top_offsets, lx, ly, top_z))
     damping = None
-    if plates is not None:
-        # drag time scale of one hold check on a grain of mean mass (see the deck)
+    if plates is not None or faces is not None:
+        # drag time scale of one hold check on a grain of mean mass (see the deck); shaped faces (surface:,
+        # plate_faces hooks) kick unloaded grains off their slopes just as deformed plates do
         mass = case.proppant.density * case.dem.density_scale * 4.0 / 3.0 * math.pi * float(np.mean(pack.radii**3))
         damping = mass / (settings.check_interval * settings.timestep)
     if edits is not None:
@@ -522,6 +656,10 @@ def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, t
                                                          edits_file="edits.in" if edits else None))
     seconds = run_liggghts(directory, case.dem.mpi_ranks, watch=watch, force_tolerance=case.dem.force_tolerance)
     result = parse_step(directory, settings, bottom_z=0.0)
+    # paper_linear: how far the size classes put the grains' wall springs off pi R E_a (Hertz: exact radii)
+    linear = case.dem.contact_model != contact.HERTZ
+    result["stiffness_class_error"] = np.float64(size_classes(case).stiffness_error(result["radius"]) if linear
+                                                 else 0.0)
     if plates is not None:
         result |= {"plate_bottom_points": np.asarray(plates.bottom_points, float).reshape(-1, 2),
                    "plate_bottom_heights": np.asarray(plates.bottom_heights, float),

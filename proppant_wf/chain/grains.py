@@ -17,7 +17,7 @@ import numpy as np
 
 from proppant_wf.case import Case
 from proppant_wf.case.units import exact
-from proppant_wf.chain.dem import GRAIN_TYPE
+from proppant_wf.chain.dem import GRAIN_TYPE, SizeClasses
 from proppant_wf.chain.pack import Pack
 from proppant_wf.mechanisms.hooks import GrainSet
 from proppant_wf.physics.fragments import FRAGMENT_SCALE
@@ -99,8 +99,9 @@ GROW_FROM = 1.0 / FRAGMENT_SCALE  # created grains start this small (crushing fr
 GROW_STAGES, GROW_STEPS = 10, 500  # then grow to full size in GROW_STAGES runs of GROW_STEPS steps
 
 
-def edits_deck(edits: GrainEdits, density: float) -> str:
-    """LIGGGHTS commands that apply ``edits`` (``density``: the DEM's grain density, kg/m^3).
+def edits_deck(edits: GrainEdits, density: float, classes: SizeClasses | None = None) -> str:
+    """LIGGGHTS commands that apply ``edits`` (``density``: the DEM's grain density, kg/m^3; ``classes``: the atom
+    type of a created or resized grain by its full radius, chain/dem.py's size classes; None: type 1).
 
     Created grains are inserted at ``GROW_FROM`` of their radius (fragments then sit inside their parent
     without overlaps) and grown in ``GROW_STAGES`` runs under a viscous drag whose time scale is one run:
@@ -108,11 +109,15 @@ def edits_deck(edits: GrainEdits, density: float) -> str:
     """
     lines = [f"# {len(edits.created)} created, {len(edits.changed)} changed, {len(edits.deleted)} deleted"]
     new_ids = edits.first_new_id + np.arange(len(edits.created))
+    def kind(r: float) -> int:  # paper_linear: the springs of a grain are those of its size class
+        return GRAIN_TYPE if classes is None else int(classes.type_of(r))
+
     for gid, (x, y, z, r) in zip(new_ids, edits.created, strict=True):
-        lines.append(f"create_atoms {GRAIN_TYPE} single {exact(x)} {exact(y)} {exact(z)} units box remap yes")
+        lines.append(f"create_atoms {kind(r)} single {exact(x)} {exact(y)} {exact(z)} units box remap yes")
         lines.append(f"set atom {gid} diameter {exact(2 * r * GROW_FROM)} density {exact(density)}")
     for gid, x, y, z, r in edits.changed:
-        lines.append(f"set atom {int(gid)} x {exact(x)} y {exact(y)} z {exact(z)} diameter {exact(2 * r)} "
+        retype = "" if classes is None or classes.count == 1 else f"type {kind(r)} "
+        lines.append(f"set atom {int(gid)} {retype}x {exact(x)} y {exact(y)} z {exact(z)} diameter {exact(2 * r)} "
                      f"density {exact(density)}")
     if len(edits.deleted):
         lines.append("group pwf_deleted id " + " ".join(str(int(g)) for g in edits.deleted))

@@ -15,7 +15,8 @@ The Python-side helpers (:func:`write_rock_input`, :func:`read_rock_output`, :fu
 import dolfinx, so the workflow's main process stays light; everything that needs dolfinx is imported lazily
 inside :func:`solve` and its steps, which run in the subprocess. Besides numpy and dolfinx the subprocess
 imports only package modules that need nothing more (``physics.interpolation``, ``physics.surfaces``,
-``workflow.workspace``, ``errors``, ``chain.solver_process``).
+``physics.mohr_coulomb``, ``workflow.workspace``, ``errors``, ``chain.solver_process``, ``chain.rock_plastic``:
+the plastic plate, when the input names a cohesion).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from proppant_wf.chain import rock_plastic
 from proppant_wf.chain.solver_process import run_solver
 from proppant_wf.errors import RockError, RockInputError, RockStageError  # the stage's errors (old names too)
 from proppant_wf.physics.interpolation import at_points, node_weights
@@ -61,6 +63,9 @@ INPUT_KEYS: dict[str, bool] = {
     "contact_points": True,
     "contact_forces": True,
     "patch_radius": True,
+    # a plastic plate (chain/rock_plastic.py): cohesion (Pa), friction_angle (deg), tensile_strength (Pa) and the
+    # plastic state the step starts from (initial_plastic_strain, initial_equivalent_plastic_strain)
+    **{key: False for key in rock_plastic.INPUT_KEYS},
 }
 
 # Ring count of a patch's quadrature: about this many rings per face-element width across the patch radius,
@@ -199,7 +204,7 @@ def _read_input(path: Path) -> dict[str, Any]:
     inp["contact_points"] = np.clip(points, 0.0, [lx, ly])
     inp["contact_forces"] = forces
     inp["patch_radius"] = radius
-    return inp
+    return inp | rock_plastic.read_input(raw)
 
 
 def graded_depths(nz: int, thickness: float, grading: float) -> np.ndarray:
@@ -305,7 +310,9 @@ def solve(inp: dict[str, Any], stage_dir: Path, log: Callable[[str], None] = pri
     """Solve the plate for the checked input ``inp`` (see :func:`_read_input`); return the output arrays.
 
     Linear elasticity on Q1 hexahedra (2x2x2 Gauss points), direct MUMPS LU factorisation reused for the
-    unit-load self-compliance solve. Writes ``plate.xdmf`` into ``stage_dir``. The steps, each a function
+    unit-load self-compliance solve; an input with a ``cohesion`` makes the plate plastic (Drucker–Prager,
+    B-bar, modified Newton on the same factorisation: :mod:`proppant_wf.chain.rock_plastic`). Writes
+    ``plate.xdmf`` into ``stage_dir``. The steps, each a function
     below: mesh, function space (with the face node grids), boundary conditions, variational form, solve
     (the contact loads, then the unit load), post-processing (face fields, von Mises, ParaView file).
     """
@@ -314,20 +321,29 @@ def solve(inp: dict[str, Any], stage_dir: Path, log: Callable[[str], None] = pri
     domain = plate_mesh(comm, inp)
     space = function_space(domain, inp)
     bcs = boundary_conditions(domain, space.V, inp)
-    form = elasticity_form(domain, space.V, inp["youngs_modulus"], inp["poisson_ratio"])
+    plastic = "plasticity" in inp  # a plastic plate: elastic B-bar stiffness as the modified Newton's (rock_plastic)
+    elastic = rock_plastic.Elastic(inp["youngs_modulus"], inp["poisson_ratio"])
+    form = (ElasticityForm(*rock_plastic.bbar_form(domain, space.V, elastic)) if plastic
+            else elasticity_form(domain, space.V, inp["youngs_modulus"], inp["poisson_ratio"]))
     t_forms = time.perf_counter()
 
     # solve_seconds: matrix assembly, MUMPS factorisation and the solve of the contact load
     t0 = time.perf_counter()
     solver = PlateSolver(form, bcs, space, inp["support"], comm)
     points, forces, radius = inp["contact_points"], inp["contact_forces"], inp["patch_radius"]
-    uh, assembled = solver.solve_contacts(points, forces, radius)
+    if plastic:
+        uh, assembled, plastic_out = rock_plastic.solve_contacts(solver, domain, inp, log)
+        solver.report_frame(uh)
+    else:
+        uh, assembled = solver.solve_contacts(points, forces, radius)
+        plastic_out = {}
     t_solve = time.perf_counter() - t0
     _check_assembled_force(assembled, forces, log)
 
     out = face_results(space, uh, points)
     self_compliance, a_med = _self_compliance(solver, inp)
-    von_mises = von_mises_face(domain, form, uh, space)
+    von_mises = plastic_out.pop("von_mises_face", None)  # a plastic plate's: of its actual stresses
+    von_mises = von_mises_face(domain, form, uh, space) if von_mises is None else von_mises
     write_field(comm, stage_dir / FIELD_NAME, domain, uh)
     wall = time.perf_counter() - t_start
     dofs = space.V.dofmap.index_map.size_global * space.V.dofmap.index_map_bs
@@ -340,8 +356,9 @@ def solve(inp: dict[str, Any], stage_dir: Path, log: Callable[[str], None] = pri
         f"min uz {face_u[:, :, 2].min():.6e} m, self-compliance {self_compliance:.6e} m/N "
         f"(patch radius {a_med:.3e} m), max face von Mises {von_mises.max():.4e} Pa")
     solver.destroy()
-    return out | {"assembled_force": assembled, "self_compliance": self_compliance, "solve_seconds": t_solve,
-                  "wall_seconds": wall, "dofs": dofs, "von_mises_face": von_mises}
+    return out | plastic_out | {"assembled_force": assembled, "self_compliance": self_compliance,
+                                "solve_seconds": t_solve, "wall_seconds": wall, "dofs": dofs,
+                                "von_mises_face": von_mises}
 
 
 def _import_fenicsx() -> Any:
@@ -523,8 +540,8 @@ class PlateSolver:
         ksp.setFromOptions()
         self.ksp = ksp
 
-    def solve_contacts(self, points: np.ndarray, forces: np.ndarray, radius: np.ndarray) -> tuple[Any, np.ndarray]:
-        """Solve for contact loads; return the displacement Function and the assembled total force (3,)."""
+    def load(self, points: np.ndarray, forces: np.ndarray, radius: np.ndarray) -> tuple[Any, np.ndarray]:
+        """The nodal load vector (a Function, 0 on the supports' rows) of contact loads and its total force (3,)."""
         from dolfinx import fem
 
         sp = self.space
@@ -535,15 +552,28 @@ class PlateSolver:
         assembled = arr.sum(axis=0)  # before the supports zero their rows: the load as put on the plate
         for bc in self.bcs:  # homogeneous Dirichlet rows (A has 1 on their diagonal): b = 0 there
             bc.set(b.x.array)
+        return b, assembled
+
+    def solve_contacts(self, points: np.ndarray, forces: np.ndarray, radius: np.ndarray) -> tuple[Any, np.ndarray]:
+        """Solve for contact loads; return the displacement Function and the assembled total force (3,)."""
+        from dolfinx import fem
+
+        sp = self.space
+        b, assembled = self.load(points, forces, radius)
         uh = fem.Function(sp.V, name="displacement")
         self.ksp.solve(b.x.petsc_vec, uh.x.petsc_vec)
         reason = self.ksp.getConvergedReason()
         if reason < 0:
             raise RockStageError(f"MUMPS solve failed (KSP converged reason {reason})")
         uh.x.scatter_forward()
+        self.report_frame(uh)
+        return uh, assembled
+
+    def report_frame(self, uh: Any) -> None:
+        """With free sides, take the pinned corners' arbitrary in-plane rigid motion off ``uh`` (in place)."""
+        sp = self.space
         if self.support == "free_sides":
             _remove_in_plane_rigid_motion(uh.x.array.reshape(-1, 3), sp.node_xyz, sp.bottom, sp.face_x, sp.face_y)
-        return uh, assembled
 
     def destroy(self) -> None:
         self.ksp.destroy()
@@ -642,47 +672,52 @@ def _remove_in_plane_rigid_motion(u: np.ndarray, xyz: np.ndarray, bottom: np.nda
     u[:, 1] -= ty + theta * (xyz[:, 0] - cx)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point: ``python -m proppant_wf.chain.rock STAGE_DIR``; returns the exit code."""
-    argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 1:
-        print("usage: python -m proppant_wf.chain.rock STAGE_DIR", file=sys.stderr)
+def run_stage_main(argv: list[str], label: str, files: tuple[str, str], stale: tuple[str, ...],
+                   body: Callable[[Path, Callable[[str], None]], dict[str, Any]]) -> int:
+    """A rock stage's command line: ``STAGE_DIR``; ``body(stage_dir, log)`` returns the arrays written to the
+    output of ``files`` = (output, log). Exit 0, 2 (bad input, one line) or 1 (a failure: one line naming the
+    log, whose traceback is there); the output and the ``stale`` files are removed first, so that a failed run
+    leaves none looking current."""
+    output, log_name = files
+    if len(argv) != 1 or not Path(argv[0]).is_dir():
+        print(f"usage: python -m proppant_wf.chain.{label.replace(' ', '_')} STAGE_DIR (an existing folder)",
+              file=sys.stderr)
         return 2
     stage_dir = Path(argv[0])
-    if not stage_dir.is_dir():
-        print(f"rock stage: {stage_dir} is not a directory", file=sys.stderr)
-        return 2
-    out_path = stage_dir / OUTPUT_NAME
-    # a failed run must not leave an old output looking current
-    for stale in (OUTPUT_NAME, FIELD_NAME, Path(FIELD_NAME).with_suffix(".h5").name):
-        (stage_dir / stale).unlink(missing_ok=True)
-    with open(stage_dir / LOG_NAME, "w", encoding="utf-8") as log_file:
+    for name in (output, *stale):
+        (stage_dir / name).unlink(missing_ok=True)
+    with open(stage_dir / log_name, "w", encoding="utf-8") as log_file:
 
         def log(msg: str) -> None:
             log_file.write(f"[{time.strftime('%H:%M:%S')}] {msg}\n")
             log_file.flush()
 
-        log(f"rock stage in {stage_dir.resolve()} (python {sys.executable})")
+        log(f"{label} stage in {stage_dir.resolve()} (python {sys.executable})")
         try:
-            inp = _read_input(stage_dir / INPUT_NAME)
-            out = solve(inp, stage_dir, log)
-            atomic_save_npz(out_path, **out)
-            log(f"wrote {out_path.name}")
+            atomic_save_npz(stage_dir / output, **body(stage_dir, log))
+            log(f"wrote {output}")
             return 0
         except ImportError as exc:
             log(f"ERROR: {exc}\n{traceback.format_exc()}")
-            print(f"rock stage: cannot import the FEniCSx stack in {sys.executable} ({exc}); install "
+            print(f"{label} stage: cannot import the FEniCSx stack in {sys.executable} ({exc}); install "
                   f"dolfinx-solver-real there or point {PYTHON_ENV} at a Python that has it", file=sys.stderr)
             return 1
         except RockInputError as exc:
             log(f"ERROR: bad input: {exc}")
-            print(f"rock stage: bad input in {stage_dir / INPUT_NAME}: {exc}", file=sys.stderr)
+            print(f"{label} stage: bad input in {stage_dir / INPUT_NAME}: {exc}", file=sys.stderr)
             return 2
         except Exception as exc:  # report anything else, with its traceback, in the log
             log(f"ERROR: {type(exc).__name__}: {exc}\n{traceback.format_exc()}")
-            print(f"rock stage failed: {type(exc).__name__}: {exc} (see {stage_dir / LOG_NAME})",
+            print(f"{label} stage failed: {type(exc).__name__}: {exc} (see {stage_dir / log_name})",
                   file=sys.stderr)
             return 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: ``python -m proppant_wf.chain.rock STAGE_DIR``; returns the exit code."""
+    return run_stage_main(sys.argv[1:] if argv is None else argv, "rock", (OUTPUT_NAME, LOG_NAME),
+                          (FIELD_NAME, Path(FIELD_NAME).with_suffix(".h5").name),
+                          lambda d, log: solve(_read_input(d / INPUT_NAME), d, log))
 
 
 if __name__ == "__main__":

@@ -22,6 +22,12 @@ from proppant_wf.evidence.measurements import FREE_PARAMETERS, Series, Study
 from proppant_wf.models import fast
 
 START_FRACTIONS = (0.25, 0.75)
+#: A fitted value within this fraction of its prior range (log-range for log priors) of a bound is "at its bound".
+BOUND_FRACTION = 0.01
+#: A parameter whose 2-sigma interval (4 sigma wide) would span more than this fraction of its prior range, or
+#: over whose whole range the linearised misfit changes by less than FLAT_CHI**2, is "not identified".
+UNIDENTIFIED_FRACTION = 0.5
+FLAT_CHI = 1.0
 
 
 @dataclass
@@ -33,6 +39,7 @@ class FitResult:
     k: int
     intervals: dict[str, tuple[float, float, float]] = field(default_factory=dict)  # key -> (value, lo, hi)
     sigmas: dict[str, float] = field(default_factory=dict)
+    flags: dict[str, str] = field(default_factory=dict)  # key -> "at its upper bound", "not identified: ..."
 
     @property
     def dof(self) -> int:
@@ -155,19 +162,51 @@ def fit(study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, floa
     apply(best.x)
     r = residuals(study, mechs, scales)
     result = FitResult(mechs, scales, float(r @ r), n, len(coords))
-    J = best.jac
-    try:
-        cov = np.linalg.inv(J.T @ J)
-        sig = np.sqrt(np.clip(np.diag(cov), 0, None))
-    except np.linalg.LinAlgError:
-        sig = np.full(len(coords), np.inf)
-    for (key, *_r, log), xv, sv in zip(coords, best.x, sig, strict=True):
-        if log:
-            result.intervals[key] = (math.exp(xv), math.exp(xv - 2 * sv), math.exp(min(700.0, xv + 2 * sv)))
-        else:
-            result.intervals[key] = (float(xv), float(xv - 2 * sv), float(xv + 2 * sv))
-        result.sigmas[key] = float(sv)
+    _intervals(result, coords, best.x, best.jac, lo, hi)
     return result
+
+
+def _intervals(result: FitResult, coords: list, x: np.ndarray, jac: np.ndarray, lo: np.ndarray,
+               hi: np.ndarray) -> None:
+    """2-sigma intervals from cov = (J^T J)^-1, cut to the prior bounds, and the flags of
+    :func:`identification`; a parameter the data do not constrain is left out of the inversion (its interval
+    is its whole prior range) so that it does not spoil the others'."""
+    width = hi - lo
+    flat = np.linalg.norm(jac, axis=0) * width < FLAT_CHI
+    sig = np.full(x.size, np.inf)
+    keep = np.flatnonzero(~flat)
+    if keep.size:
+        Jk = jac[:, keep]
+        cov = np.linalg.pinv(Jk.T @ Jk)
+        sig[keep] = np.sqrt(np.clip(np.diag(cov), 0, None))
+    for i, ((key, *_r, log), xv, sv) in enumerate(zip(coords, x, sig, strict=True)):
+        flag = identification(float(xv), float(sv), float(lo[i]), float(hi[i]), bool(flat[i]))
+        a, b = (lo[i], hi[i]) if flag.startswith("not identified") else \
+            (max(lo[i], xv - 2 * sv), min(hi[i], xv + 2 * sv))
+        back = math.exp if log else float
+        result.intervals[key] = (back(xv), back(a), back(b))
+        result.sigmas[key] = float(sv)
+        if flag:
+            result.flags[key] = flag
+
+
+def identification(x: float, sigma: float, lo: float, hi: float, flat: bool = False) -> str:
+    """What a fit says of one parameter (in its fitted scale, log for log priors): ``""`` when it is
+    identified inside its prior; ``"not identified: <reason>"`` when the data do not constrain it (the misfit
+    hardly changes over its whole prior range, or its 2-sigma interval spans most of that range); else
+    ``"at its lower/upper bound"`` when it ends within :data:`BOUND_FRACTION` of the range from a bound."""
+    width = hi - lo
+    if flat:
+        return "not identified: the misfit changes by less than 1 over its whole prior range (zero curvature)"
+    if not math.isfinite(sigma) or 4 * sigma > UNIDENTIFIED_FRACTION * width:
+        share = 4 * sigma / width
+        share = f"{share:.0%} of its prior range" if share <= 1 else "more than its whole prior range"
+        return f"not identified: its 2-sigma interval would span {share}"
+    if x - lo <= BOUND_FRACTION * width:
+        return "at its lower bound"
+    if hi - x <= BOUND_FRACTION * width:
+        return "at its upper bound"
+    return ""
 
 
 # --- the ledger ---------------------------------------------------------------------------------------
@@ -182,13 +221,14 @@ def _entry(label: str, res: FitResult, seconds: float) -> dict[str, Any]:
     params = {}
     for key, (v, lo, hi) in res.intervals.items():
         name, _, pname = key.partition(".")
-        if pname:
-            p = mech_mod.get(name).parameter(pname)
-            params[key] = {"value": v, "low": lo, "high": hi, "unit": p.unit, "display": p.format(v),
-                           "interval": f"{p.format(lo)} to {p.format(hi)}"}
-        else:
-            params[key] = {"value": v, "low": lo, "high": hi, "unit": "", "display": f"{v:.4g}",
-                           "interval": f"{lo:.4g} to {hi:.4g}"}
+        p = mech_mod.get(name).parameter(pname) if pname else None
+        show = p.format if p is not None else (lambda x: f"{x:.4g}")  # a free scale: a plain number
+        flag = res.flags.get(key, "")
+        # a parameter the data leave free gets its reason, not an interval; one at a bound says so by its value
+        interval = flag if flag.startswith("not identified") else f"{show(lo)} to {show(hi)}"
+        display = show(v) + (f" ({flag})" if flag.startswith("at its") else "")
+        params[key] = {"value": v, "low": lo, "high": hi, "unit": p.unit if p is not None else "",
+                       "display": display, "interval": interval, "flag": flag}
     return {"version": label, "mechanisms": res.mechanisms, "scales": res.scales, "parameters": params,
             "chi2": res.chi2, "n": res.n, "k": res.k, "dof": res.dof, "reduced_chi2": res.reduced_chi2,
             "rmse": res.rmse, "fit_seconds": round(seconds, 3), "time": time.strftime("%Y-%m-%dT%H:%M:%S")}

@@ -39,14 +39,16 @@ def diagnose(study: Study, candidates: list[str] | None = None) -> dict[str, Any
         k = len(mech_mod.get(name).fitted)
         drop = max(0.0, before.chi2 - after.chi2)
         dbic = after.chi2 - before.chi2 + k * math.log(n)
-        params = {key.split(".", 1)[1]: mech_mod.get(name).parameter(key.split(".", 1)[1]).format(v)
+        params = {key.split(".", 1)[1]: _shown(mech_mod.get(name).parameter(key.split(".", 1)[1]).format(v),
+                                               after.flags.get(key, ""))
                   for key, (v, _lo, _hi) in after.intervals.items() if key.startswith(name + ".")}
+        flags = {key: flag for key, flag in after.flags.items() if key.startswith(name + ".") or "." not in key}
         values = {key.split(".", 1)[1]: v for key, (v, _lo, _hi) in after.intervals.items()
                   if key.startswith(name + ".")}
         ranking.append({"mechanism": name, "parameters": params, "values": values,
                         "rmse_before": before.rmse, "rmse_after": after.rmse,
                         "chi2_before": before.chi2, "chi2_after": after.chi2,
-                        "reduced_chi2_after": after.reduced_chi2, "delta_bic": dbic,
+                        "reduced_chi2_after": after.reduced_chi2, "delta_bic": dbic, "flags": flags,
                         "lrt_p": float(chi2_dist.sf(drop, k)) if k else 1.0,
                         "warranted": bool(dbic < BIC_THRESHOLD and (chi2_dist.sf(drop, k) if k else 1) < P_THRESHOLD)})
         fits[name] = after
@@ -71,7 +73,14 @@ def diagnose(study: Study, candidates: list[str] | None = None) -> dict[str, Any
     out["verdict"] = best["mechanism"]
     out["message"] = (f"missing effect: {best['mechanism']} (Delta BIC {best['delta_bic']:.1f}, "
                       f"LRT p = {best['lrt_p']:.2g}), rmse {best['rmse_before']:.3g} -> {best['rmse_after']:.3g}")
+    if best["flags"]:  # a fit that ends at a bound, or a parameter the data leave free, weakens the verdict
+        out["message"] += "; " + "; ".join(f"{k} {v.split(':')[0]}" for k, v in best["flags"].items())
     return out
+
+
+def _shown(value: str, flag: str) -> str:
+    """A fitted value as the ranking shows it, with the fit's flag (``at its upper bound``, ``not identified``)."""
+    return f"{value} ({flag.split(':')[0]})" if flag else value
 
 
 def discriminating_measurement(study: Study, fit_a, fit_b) -> dict[str, Any]:
@@ -109,5 +118,7 @@ def format_text(result: dict[str, Any]) -> str:
         mark = "*" if r["warranted"] else " "
         lines.append(f"{r['mechanism']:11s}{mark} {r['delta_bic']:9.1f} {r['lrt_p']:9.2g} {r['rmse_before']:12.3g} "
                      f"{r['rmse_after']:11.3g}  {params}")
+        lines.extend(f"{'':12s} {key}: {flag}" for key, flag in r.get("flags", {}).items()
+                     if flag.startswith("not identified"))  # the reason, once per parameter
     lines.append(result["message"])
     return "\n".join(lines)

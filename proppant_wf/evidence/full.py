@@ -47,11 +47,7 @@ DEFAULT_MAX_RUNS = 12
 MAX_RUNS_LIMIT = 10_000
 
 # why a built-in is not in the chain yet (a plugin without chain hooks gets the generic line)
-NOT_IN_CHAIN_WHY = {
-    "roughness": "the DEM and FE plates have flat faces; no plate_faces hook yet",
-    "plasticity": "the FE rock plates are linear elastic",
-    "creep": "the chain has no time at pressure",
-}
+NOT_IN_CHAIN_WHY: dict[str, str] = {}  # every built-in is in the chain now
 FAST_ONLY_SCALES = {
     "conductivity_scale": "a factor on the fast model's Kozeny-Carman; the lattice-Boltzmann flow is not scaled",
 }
@@ -110,9 +106,11 @@ def _measured_case(series: Series, where: str) -> Case:
         if series.case.dem.seating_pressure >= pressures[0]:
             raise CaseError(f"dem.seating_pressure: {series.case.dem.seating_pressure / 1e6:g} MPa must be below "
                             f"the first closure pressure ({pressures[0] / 1e6:g} MPa)")
+        # the measured times at pressure become the case's hold: (creep re-holds the DEM at each)
+        hold = case_mod._hold([f"{t!r} h" for t in sorted({float(t) for t in series.data.time_h if t > 0})])
     except CaseError as exc:
         raise StudyError(f"{where}: --fidelity full runs the measured closure pressures: {exc}") from None
-    return dataclasses.replace(series.case, name=series.name, closure_pressures=pressures, mechanisms={})
+    return dataclasses.replace(series.case, name=series.name, closure_pressures=pressures, mechanisms={}, hold=hold)
 
 
 def _chain_source(series: Series, case: Case) -> dict[str, Any]:
@@ -121,6 +119,7 @@ def _chain_source(series: Series, case: Case) -> dict[str, Any]:
     source = copy.deepcopy(series.case.source)
     source["name"] = case.name
     source["closure_pressures"] = [f"{p!r} Pa" for p in case.closure_pressures]
+    source["hold"] = [f"{t!r} s" for t in case.hold]
     source.pop("mechanisms", None)
     if case.rock != series.case.rock:
         source["rock"] = _rock_source(case.rock)
@@ -162,6 +161,10 @@ def chain_case(series: Series, mechs: dict[str, dict[str, float]], scales: dict[
         if not mech_mod.in_solver_chain(mech):
             missing.append(not_in_chain_line(mech.name))
             continue
+        refusal = _chain_refusal(case, mech, params)
+        if refusal is not None:  # in the chain, but not on this series' case (rough faces on coupled plates)
+            missing.append(f"{mech.name}: not run through the chain for this series — {refusal}")
+            continue
         chained.append((mech, params))
         applied.append(mech.name)
     case = mech_mod.ChainPlan(tuple(chained)).apply_to_case(case)  # their case and material hooks
@@ -173,11 +176,28 @@ def chain_case(series: Series, mechs: dict[str, dict[str, float]], scales: dict[
                   "rock_youngs_modulus": case.rock.youngs_modulus}
 
 
+def _chain_refusal(case: Case, mech: mech_mod.Mechanism, params: dict[str, float]) -> str | None:
+    """Why the chain cannot run ``mech`` on ``case`` (:func:`proppant_wf.mechanisms.chain_plan`'s one line,
+    without its field prefix), or None."""
+    try:
+        mech_mod.chain_plan(case, "refuse", [(mech, params)])
+        mech.apply_to_case(case, params)  # plasticity refuses rigid plates there
+    except CaseError as exc:
+        return str(exc).split(": ", 1)[-1]
+    return None
+
+
 def chain_prediction(series: Series, summary: RunSummary, run: dict[str, Any] | None = None) -> Prediction:
     """The chain's prediction at the series' measurement points, from the run's SI summary: each point takes
-    the closure step at its pressure (NaN conductivity where the run had no flow stage)."""
+    the closure step at its pressure and, of those, at its time at pressure (NaN conductivity where the run had
+    no flow stage)."""
     d = series.data
-    idx = np.array([int(np.argmin(np.abs(summary.closure_pressure - p))) for p in d.pressure], dtype=int)
+    hold = np.asarray(getattr(summary, "hold_time", np.zeros(len(summary))), dtype=float)
+    idx = np.zeros(len(d.pressure), dtype=int)
+    for i, (p, t) in enumerate(zip(d.pressure, d.time_h * 3600.0, strict=True)):
+        gap = np.abs(summary.closure_pressure - p)
+        steps = np.flatnonzero(gap == gap.min())
+        idx[i] = steps[int(np.argmin(np.abs(hold[steps] - t)))]
 
     def at(values: np.ndarray) -> np.ndarray:
         """The values of the closure steps at the measurement points."""

@@ -16,8 +16,11 @@ closure pressure against width and/or conductivity with uncertainties::
 
 CSV columns carry their units: ``closure_pressure_MPa`` or ``closure_pressure_psi``; ``width_mm`` or
 ``width_um`` with ``sigma_width_…``; ``conductivity_mD_ft`` or ``conductivity_um2_cm`` with
-``sigma_conductivity_…``; optional ``time_h`` (hours at that closure pressure). Every problem is one line
-naming the file, column and row (:class:`StudyError`, a :class:`proppant_wf.case.CaseError`).
+``sigma_conductivity_…``; optional ``time_h`` (hours at that closure pressure). Laboratory and data-sheet tables
+are read as they come (``Closure Stress (psi)``, ``Conductivity (md-ft)``, ``Permeability (Darcy)`` with a
+width, ``Temperature (°F)``, ``Fluid``, ``# Hold time per stress: 50 h``; :data:`COLUMN_NAMES`,
+:data:`COLUMN_UNITS`), their uncertainty from a series' ``uncertainty:`` when they give none. Every problem is
+one line naming the file, column and row (:class:`StudyError`, a :class:`proppant_wf.case.CaseError`).
 """
 
 from __future__ import annotations
@@ -26,14 +29,15 @@ import copy
 import csv
 import json
 import math
-from dataclasses import dataclass, field
+import re
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from proppant_wf import case as case_mod
-from proppant_wf.case import CaseError, loading, units
+from proppant_wf.case import CaseError, loading, materials, units
 from proppant_wf.case.base import load_base
 from proppant_wf.case.loading import show
 from proppant_wf.errors import StudyError  # defined in the one error tree, exported here
@@ -45,11 +49,89 @@ FREE_PARAMETERS = {
 }
 CONDITIONS = {"soak_time": "time"}
 
-_PRESSURE = {"closure_pressure_MPa": 1e6, "closure_pressure_psi": units.PSI, "closure_pressure_kPa": 1e3}
-_WIDTH = {"width_mm": 1e-3, "width_um": 1e-6, "width_in": units.INCH}
-_COND = {"conductivity_mD_ft": units.UNITS["conductivity"]["mD*ft"],
-         "conductivity_um2_cm": units.UNITS["conductivity"]["um2*cm"],
-         "conductivity_D_ft": units.UNITS["conductivity"]["D*ft"]}
+_MDFT = units.UNITS["conductivity"]["mD*ft"]
+#: Header words a column may use (lower case, separators as ``_``) -> the quantity it measures. The first
+#: spellings are this project's (``closure_pressure_MPa``); the others are how laboratory and data sheets write
+#: them (``Closure Stress (psi)``, ``Conductivity (md-ft)``, ``Permeability (Darcy)``, ``Temperature (°F)``).
+COLUMN_NAMES = {
+    "closure_pressure": "pressure", "closure_stress": "pressure", "closure": "pressure", "stress": "pressure",
+    "effective_closure_stress": "pressure",
+    "width": "width", "pack_width": "width", "fracture_width": "width",
+    "conductivity": "conductivity", "fracture_conductivity": "conductivity",
+    "permeability": "permeability", "pack_permeability": "permeability",
+    "time": "time", "hold_time": "time", "time_at_stress": "time", "time_at_pressure": "time",
+    "temperature": "temperature", "temp": "temperature", "test_temperature": "temperature",
+    "fluid": "fluid", "test_fluid": "fluid",
+}
+#: Units of each quantity, written case-insensitively and without separators (``md-ft``, ``mD·ft``, ``mD_ft`` and
+#: ``md*ft`` are all ``mdft``), -> factor to SI (to hours for time). Temperatures are recorded, not converted.
+COLUMN_UNITS: dict[str, dict[str, float]] = {
+    "pressure": {"mpa": 1e6, "psi": units.PSI, "kpa": 1e3},
+    "width": {"mm": 1e-3, "um": 1e-6, "micron": 1e-6, "in": units.INCH, "inch": units.INCH},
+    "conductivity": {"mdft": _MDFT, "dft": 1e3 * _MDFT, "darcyft": 1e3 * _MDFT,
+                     "um2cm": units.UNITS["conductivity"]["um2*cm"]},
+    "permeability": {"darcy": units.DARCY, "d": units.DARCY, "md": 1e-3 * units.DARCY, "um2": 1e-12},
+    "time": {"h": 1.0, "hr": 1.0, "hrs": 1.0, "hour": 1.0, "hours": 1.0, "min": 1 / 60, "d": 24.0, "day": 24.0,
+             "days": 24.0},
+    "temperature": {"f": 1.0, "c": 1.0, "k": 1.0},
+    "fluid": {"": 1.0},
+}
+_UNIT_SHOWN = {"pressure": "MPa, psi, kPa", "width": "mm, um, in", "conductivity": "mD_ft (md-ft, mD·ft), D_ft, um2_cm",
+               "permeability": "darcy, mD, um2", "time": "h, min, d", "temperature": "°F, °C, K", "fluid": "none"}
+#: Sheet lines ``# Hold time per stress: 50 h`` (API RP 19D holds each stress 50 h): the time at pressure of
+#: every row when the sheet has no time column.
+HOLD_KEYS = ("hold_time", "hold_time_per_stress", "time_at_stress", "hold")
+MAX_METADATA = 40  # '# key: value' lines recorded per sheet
+
+
+@dataclass(frozen=True)
+class _Column:
+    """A column header as read: what it measures, whether it is an uncertainty, its unit's factor."""
+
+    name: str  # as written
+    quantity: str | None  # a value of COLUMN_NAMES, None when the words are not known
+    sigma: bool
+    scale: float | None  # to SI (hours for time); None: a unit the quantity does not have; nan: percent
+    unit: str  # as written, for messages
+    index: int = -1  # in the header
+
+
+def _unit_key(text: str) -> str:
+    """A unit as :data:`COLUMN_UNITS` keys it: lower case, µ as u, no separators, no degree sign."""
+    text = text.lower().replace("µ", "u").replace("μ", "u").replace("²", "2").replace("°", "")
+    text = "".join(c for c in text if c.isalnum() or c in "%/")  # md/ft is not md·ft: keep the slash
+    return text.removeprefix("deg") if text not in ("d", "day", "days") else text
+
+
+def _header(name: str) -> _Column:
+    """Read one column header: ``closure_pressure_psi``, ``Closure Stress (psi)``, ``sigma_width_um``,
+    ``± Conductivity (%)``."""
+    text = name.strip()
+    unit = None
+    if text.endswith((")", "]")) and ("(" in text or "[" in text):
+        cut = max(text.rfind("("), text.rfind("["))
+        text, unit = text[:cut], text[cut + 1:-1].strip()
+    lowered = text.lower().replace("µ", "u").replace("μ", "u").replace("²", "2")
+    words = re.sub(r"[^a-z0-9%]+", "_", lowered.replace("±", "sigma_").replace("σ", "sigma_")).strip("_")
+    sigma = words.startswith(("sigma_", "uncertainty_"))
+    words = words.removeprefix("sigma_").removeprefix("uncertainty_")
+    tokens = words.split("_")
+    as_written = [t for t in re.split(r"[_\s,]+", text.strip()) if t]
+    candidates = [(words, unit)] if unit is not None else []
+    if unit is None:  # the unit is the last word(s): closure_pressure_psi, conductivity_mD_ft
+        for k in range(len(tokens) - 1, 0, -1):
+            shown = as_written[-(len(tokens) - k):] if len(as_written) == len(tokens) else tokens[k:]
+            candidates.append(("_".join(tokens[:k]), " ".join(shown)))
+        candidates.append((words, ""))
+    for quantity_words, unit_text in candidates:
+        quantity = COLUMN_NAMES.get(quantity_words)
+        if quantity is None:
+            continue
+        key = _unit_key(unit_text)
+        scale = math.nan if sigma and key == "%" else COLUMN_UNITS[quantity].get(key)
+        if scale is not None or unit is not None or unit_text:
+            return _Column(name, quantity, sigma, scale, unit_text)
+    return _Column(name, None, sigma, None, unit or "")
 
 
 @dataclass
@@ -63,6 +145,9 @@ class Data:
     conductivity: np.ndarray
     sigma_conductivity: np.ndarray
     path: str = ""
+    metadata: dict[str, str] = field(default_factory=dict)
+    """What the sheet states beyond the numbers (``# key: value`` lines, temperature and fluid columns): recorded
+    and shown in the report; the model does not use it (the time at pressure excepted)."""
 
     @property
     def has_width(self) -> bool:
@@ -112,51 +197,87 @@ MAX_ROWS = 10_000
 MAX_SERIES = 200
 #: What a measured value may be (SI, inclusive; ``0`` exclusive where the fits take a logarithm or divide by it):
 #: beyond these a number is a typo or a unit mix-up, and it would overflow the fits' chi^2 or trend tests.
-VALUE_RANGES = {"pressure": (0.0, 200e6), "width": (0.0, 0.1), "conductivity": (0.0, 1e8 * _COND["conductivity_mD_ft"]),
-                "time_h": (0.0, 1e5)}
+VALUE_RANGES = {"pressure": (0.0, 200e6), "width": (0.0, 0.1), "conductivity": (0.0, 1e8 * _MDFT),
+                "permeability": (0.0, 1e5 * units.DARCY), "time": (0.0, 1e5), "temperature": (-500.0, 3000.0),
+                "percent": (0.0, 100.0)}
 #: Smallest uncertainty, relative to its value: a standardized residual divides by it.
 MIN_RELATIVE_SIGMA = 1e-6
 #: Longest soak a study's conditions may state (s): ten years.
 MAX_SOAK_TIME = 3650 * 86400.0
+_PRESSURE_COLUMNS = "closure_pressure_MPa, closure_pressure_psi, closure_pressure_kPa (or 'Closure stress (psi)')"
+_KNOWN_COLUMNS = {"closure_pressure_MPa", "closure_pressure_psi", "closure_pressure_kPa", "width_mm", "width_um",
+                  "width_in", "conductivity_mD_ft", "conductivity_um2_cm", "conductivity_D_ft", "permeability_darcy",
+                  "time_h", "temperature_F", "temperature_C", "fluid"}
 
 
-def read_csv(path: str | Path, name: str | None = None) -> Data:
-    """A measurement file (UTF-8 CSV, units in the column names), SI inside; :class:`StudyError` names the
-    file (as ``name``, e.g. relative to its study, else its path), column and row of the first problem."""
+def read_csv(path: str | Path, name: str | None = None,
+             uncertainty: dict[str, tuple[str, float]] | None = None) -> Data:
+    """A measurement file or a laboratory/data-sheet table (UTF-8 CSV, units in the column names), SI inside.
+
+    ``uncertainty`` (the series' ``uncertainty:``): quantity -> ``("relative", r)`` or ``("absolute", SI)``,
+    for the columns that come without a ``sigma_…`` column (data sheets give none). Permeability becomes
+    conductivity through the sheet's width column. :class:`StudyError` names the file (as ``name``, else its
+    path), column and row of the first problem."""
     path = Path(path)
-    # how the messages name the file (a path from a study may be anything)
-    where = loading.path_text(name if name is not None else path)
-    header, body = _csv_rows(path, where)
-    pcol = [h for h in header if h in _PRESSURE]
-    if len(pcol) != 1:
-        bad = [h for h in header if h.startswith("closure_pressure")]
-        what = f"column {show(bad[0])} has an unknown unit" if bad else "no closure pressure column"
-        if len(pcol) > 1:
-            what = f"two closure pressure columns ({pcol[0]}, {pcol[1]})"
-        raise StudyError(f"{where}: {what}; use one of {', '.join(_PRESSURE)}")
-    known = set(_PRESSURE) | set(_WIDTH) | set(_COND) | {"time_h"}
-    known |= {f"sigma_{k}" for k in (*_WIDTH, *_COND)}
-    for j, h in enumerate(header):
-        if h not in known:
-            raise StudyError(f"{where}: column {show(h)} is not known; allowed: {loading.allowed_text(known, h)}")
-        if h in header[:j]:
-            raise StudyError(f"{where}: column {h!r} is given twice")
-    p = _column(header, body, pcol[0], _PRESSURE[pcol[0]], "pressure", where)
+    where = loading.path_text(name if name is not None else path)  # a path from a study may be anything
+    header, body, metadata = _csv_rows(path, where)
+    cols = _columns(header, where)
+    p = _values(body, cols["pressure"], where)
     if np.isnan(p).any():
         i = int(np.argmax(np.isnan(p)))
-        raise StudyError(f"{where}: column {pcol[0]!r} row {i + 2}: missing closure pressure")
-    width, sw = _pair(header, body, _WIDTH, "width", where)
-    cond, sc = _pair(header, body, _COND, "conductivity", where)
+        raise StudyError(f"{where}: column {cols['pressure'].name!r} row {i + 2}: missing closure pressure")
+    uncertainty = uncertainty or {}
+    perm, sk = _measured(body, cols, "permeability", where, uncertainty)
+    # a width without an uncertainty may still convert permeability to conductivity (it is then not compared)
+    width, sw = _measured(body, cols, "width", where, uncertainty, optional_sigma=np.isfinite(perm).any())
+    cond, sc = _measured(body, cols, "conductivity", where, uncertainty)
+    if np.isfinite(perm).any():
+        cond, sc = _from_permeability(body, cols, perm, sk, cond, sw, where, metadata)
+        if np.isnan(sw).all():
+            width = np.full(len(body), np.nan)
     if np.isnan(width).all() and np.isnan(cond).all():
         raise StudyError(f"{where}: no width_… or conductivity_… column; at least one is needed")
-    time_h = _column(header, body, "time_h", 1.0, "time_h", where) if "time_h" in header else np.zeros(len(body))
-    time_h = np.nan_to_num(time_h)
-    return Data(p, time_h, width, sw, cond, sc, str(path))
+    time_h = _time(body, cols, metadata, where)
+    for key in ("temperature", "fluid"):
+        if key in cols:
+            metadata[key] = _summary(body, cols[key], where)
+    return Data(p, time_h, width, sw, cond, sc, str(path), metadata)
 
 
-def _csv_rows(path: Path, where: str) -> tuple[list[str], list[list[str]]]:
-    """The header (known, distinct column names) and the data rows of a measurement file."""
+def _columns(header: list[str], where: str) -> dict[str, _Column]:
+    """The header's columns by role (``pressure``, ``width``, ``sigma_width``, ...): each known, with a known
+    unit, and given once."""
+    parsed = [_header(h) for h in header]
+    pressure = [c for c in parsed if c.quantity == "pressure" and not c.sigma]
+    if not any(c.scale is not None for c in pressure):
+        what = f"column {show(pressure[0].name)} has an unknown unit" if pressure else "no closure pressure column"
+        raise StudyError(f"{where}: {what}; use one of {_PRESSURE_COLUMNS}")
+    out: dict[str, _Column] = {}
+    for j, c in enumerate(parsed):
+        if c.name in header[:j]:
+            raise StudyError(f"{where}: column {c.name!r} is given twice")
+        if c.quantity is None or (c.sigma and c.quantity in ("time", "temperature", "fluid", "pressure")):
+            raise StudyError(f"{where}: column {show(c.name)} is not known; allowed: "
+                             f"{loading.allowed_text(_KNOWN_COLUMNS, c.name)} (data-sheet spellings: docs/evidence.md)")
+        if c.scale is None:
+            raise StudyError(f"{where}: column {show(c.name)} has an unknown unit {show(c.unit)}; "
+                             f"{c.quantity} units: {_UNIT_SHOWN[c.quantity]}")
+        role = ("sigma_" if c.sigma else "") + c.quantity
+        if role in out:
+            kind = {"pressure": "closure pressure"}.get(role, role.replace("_", " of "))
+            raise StudyError(f"{where}: two {kind} columns ({out[role].name}, {c.name}); give one")
+        out[role] = replace(c, index=j)
+    return out
+
+
+def _csv_rows(path: Path, where: str) -> tuple[list[str], list[list[str]], dict[str, str]]:
+    """The header, the data rows, and the sheet's ``# key: value`` lines (its metadata) of a measurement file."""
     text = loading.read_text(path, where, StudyError, loading.MAX_CSV_BYTES)
+    metadata: dict[str, str] = {}
+    for line in text.splitlines():
+        m = re.match(r"#\s*([A-Za-z][A-Za-z0-9 _/-]{0,40}?)\s*:\s*(\S.*)$", line)
+        if m and len(metadata) < MAX_METADATA:
+            metadata[re.sub(r"[^a-z0-9]+", "_", m.group(1).lower()).strip("_")] = loading.one_line(m.group(2), 200)
     lines = [line for line in text.splitlines() if line.strip() and not line.startswith("#")]
     reader = csv.reader(lines)
     try:
@@ -171,73 +292,144 @@ def _csv_rows(path: Path, where: str) -> tuple[list[str], list[list[str]]]:
         raise StudyError(f"{where}: no data rows")
     if len(body) > MAX_ROWS:
         raise StudyError(f"{where}: {len(body):,} data rows; at most {MAX_ROWS:,} are read")
-    return header, body
+    return header, body, metadata
 
 
-def _column(header: list[str], body: list[list[str]], name: str, scale: float, quantity: str,
-            where: str) -> np.ndarray:
+def _cells(body: list[list[str]], col: _Column) -> list[str]:
+    return [row[col.index].strip() if col.index < len(row) else "" for row in body]
+
+
+def _values(body: list[list[str]], col: _Column, where: str, scale: float | None = None,
+            quantity: str | None = None) -> np.ndarray:
     """One column in SI (NaN where empty); a cell that is not a number, negative or beyond
     :data:`VALUE_RANGES` (shown in the column's own unit) is refused."""
-    lo, hi = VALUE_RANGES[quantity.removeprefix("sigma_")]
-    j = header.index(name)
+    quantity = quantity or col.quantity
+    scale = col.scale if scale is None else scale
+    lo, hi = VALUE_RANGES[quantity]
+    strict = quantity in ("width", "conductivity", "permeability")
     out = np.empty(len(body))
-    for i, row in enumerate(body):
-        cell = row[j].strip() if j < len(row) else ""
+    for i, cell in enumerate(_cells(body, col)):
         if cell == "":
             out[i] = np.nan
             continue
         try:
             out[i] = float(cell) * scale
         except ValueError:
-            raise StudyError(f"{where}: column {name!r} row {i + 2}: {show(cell)} is not a number") from None
-        if out[i] < 0 or not np.isfinite(out[i]):
-            raise StudyError(f"{where}: column {name!r} row {i + 2}: {show(cell)} must be a finite number >= 0")
-        if out[i] > hi or (out[i] <= lo and quantity in ("width", "conductivity")):
-            low = f"above {lo / scale:g}" if quantity in ("width", "conductivity") else f"{lo / scale:g}"
-            raise StudyError(f"{where}: column {name!r} row {i + 2}: {show(cell)} is out of range; "
-                             f"allowed {low} to {hi / scale:g} {_unit_of(name)}")
+            raise StudyError(f"{where}: column {col.name!r} row {i + 2}: {show(cell)} is not a number") from None
+        if not np.isfinite(out[i]) or (out[i] < 0 and quantity != "temperature"):
+            raise StudyError(f"{where}: column {col.name!r} row {i + 2}: {show(cell)} must be a finite number >= 0")
+        if out[i] > hi or out[i] < lo or (out[i] <= lo and strict):
+            low = f"above {lo / scale:g}" if strict else f"{lo / scale:g}"
+            raise StudyError(f"{where}: column {col.name!r} row {i + 2}: {show(cell)} is out of range; "
+                             f"allowed {low} to {hi / scale:g} {col.unit}".rstrip())
     return out
 
 
-def _unit_of(column: str) -> str:
-    """The unit a column name carries: ``closure_pressure_psi`` -> ``psi``, ``sigma_conductivity_mD_ft`` ->
-    ``mD ft``."""
-    base = column.removeprefix("sigma_")
-    for prefix in ("closure_pressure_", "width_", "conductivity_", "time_"):
-        if base.startswith(prefix):
-            return base[len(prefix):].replace("_", " ")
-    return ""
+def _sigma(body: list[list[str]], cols: dict[str, _Column], quantity: str, value: np.ndarray, where: str,
+           uncertainty: dict[str, tuple[str, float]]) -> np.ndarray | None:
+    """The uncertainty of a measured column: its ``sigma_…`` column (in its own unit or ``%``), else the
+    series' ``uncertainty``; ``None`` when neither gives one."""
+    col = cols.get("sigma_" + quantity)
+    if col is not None:
+        if math.isnan(col.scale):  # percent of the value
+            return value * _values(body, col, where, 1.0, "percent") / 100.0
+        return _values(body, col, where, quantity=quantity)
+    given = uncertainty.get(quantity)
+    if given is None and quantity == "permeability":  # the sheet's conductivity, given as k; its % carries over
+        given = uncertainty.get("conductivity")
+        if given is not None and given[0] != "relative":
+            raise StudyError(f"{where}: column {cols[quantity].name!r}: the series' uncertainty.conductivity must be "
+                             "a percentage ('10 %') for a sheet that gives permeability")
+    if given is None:
+        return None
+    kind, amount = given
+    return value * amount if kind == "relative" else np.where(np.isfinite(value), amount, np.nan)
 
 
-def _pair(header: list[str], body: list[list[str]], table: dict[str, float], quantity: str,
-          where: str) -> tuple[np.ndarray, np.ndarray]:
+def _measured(body: list[list[str]], cols: dict[str, _Column], quantity: str, where: str,
+              uncertainty: dict[str, tuple[str, float]], optional_sigma: bool = False
+              ) -> tuple[np.ndarray, np.ndarray]:
     """A measured quantity and its uncertainty (NaN throughout when the file does not measure it)."""
-    cols = [h for h in header if h in table]
-    if not cols:
+    if quantity not in cols:
+        if "sigma_" + quantity in cols:
+            raise StudyError(f"{where}: column {cols['sigma_' + quantity].name!r} has no {quantity} column")
         return np.full(len(body), np.nan), np.full(len(body), np.nan)
-    if len(cols) > 1:
-        raise StudyError(f"{where}: two {quantity} columns ({cols[0]}, {cols[1]}); give one")
-    name = cols[0]
-    sig = f"sigma_{name}"
-    if sig not in header:
-        raise StudyError(f"{where}: column {name!r} needs its uncertainty column {sig!r}")
-    value = _column(header, body, name, table[name], quantity, where)
-    sigma = _column(header, body, sig, table[name], "sigma_" + quantity, where)
+    col = cols[quantity]
+    value = _values(body, col, where)
+    sigma = _sigma(body, cols, quantity, value, where, uncertainty)
+    if sigma is None:
+        if optional_sigma:
+            return value, np.full(len(body), np.nan)
+        sig = f"sigma_{col.name}" if "(" not in col.name else f"sigma {col.name}"
+        raise StudyError(f"{where}: column {col.name!r} needs its uncertainty column {sig!r} "
+                         f"(or the series' uncertainty.{quantity}, e.g. '10 %')")
+    name = cols["sigma_" + quantity].name if "sigma_" + quantity in cols else f"uncertainty.{quantity}"
     bad = np.isfinite(value) & ~(sigma > 0)
     if bad.any():
         i = int(np.argmax(bad))
-        raise StudyError(f"{where}: column {sig!r} row {i + 2}: the uncertainty must be > 0")
+        raise StudyError(f"{where}: column {name!r} row {i + 2}: the uncertainty must be > 0")
     tiny = np.isfinite(value) & (sigma < MIN_RELATIVE_SIGMA * value)
     if tiny.any():
         i = int(np.argmax(tiny))
-        raise StudyError(f"{where}: column {sig!r} row {i + 2}: the uncertainty must be at least "
+        raise StudyError(f"{where}: column {name!r} row {i + 2}: the uncertainty must be at least "
                          f"{MIN_RELATIVE_SIGMA:g} of the value")
     return value, sigma
 
 
+def _from_permeability(body: list[list[str]], cols: dict[str, _Column], perm: np.ndarray, sigma: np.ndarray,
+                       cond: np.ndarray, sigma_width: np.ndarray, where: str,
+                       metadata: dict[str, str]) -> tuple[np.ndarray, np.ndarray]:
+    """Conductivity k·w from a sheet's permeability and its width column (the width's relative uncertainty,
+    when it has one, adds in quadrature)."""
+    if np.isfinite(cond).any():
+        raise StudyError(f"{where}: both a permeability and a conductivity column; give one")
+    if "width" not in cols:
+        raise StudyError(f"{where}: column {cols['permeability'].name!r}: permeability without a width column "
+                         "cannot be compared (conductivity = permeability × width); give the sheet's conductivity "
+                         "(md-ft) or its pack width")
+    width = _values(body, cols["width"], where)
+    missing = np.isfinite(perm) & np.isnan(width)
+    if missing.any():
+        i = int(np.argmax(missing))
+        raise StudyError(f"{where}: column {cols['width'].name!r} row {i + 2}: a width is needed to turn the "
+                         "permeability into a conductivity")
+    rel = np.hypot(sigma / perm, np.nan_to_num(sigma_width / width))  # no width uncertainty: k's alone
+    metadata["conductivity"] = f"from {cols['permeability'].name} × {cols['width'].name}"
+    return perm * width, perm * width * rel
+
+
+def _time(body: list[list[str]], cols: dict[str, _Column], metadata: dict[str, str], where: str) -> np.ndarray:
+    """Hours at each row's closure pressure: the time column, else the sheet's ``# hold time per stress``,
+    else 0."""
+    if "time" in cols:
+        return np.nan_to_num(_values(body, cols["time"], where))
+    for key in HOLD_KEYS:
+        if key in metadata:
+            try:
+                hours = units.parse(metadata[key], "time", f"{where}: # {key}") / 3600.0
+            except units.UnitError as exc:
+                raise StudyError(str(exc)) from None
+            if not 0 <= hours <= VALUE_RANGES["time"][1]:
+                raise StudyError(f"{where}: # {key}: {show(metadata[key])} is out of range; allowed 0 to 1e+05 h")
+            return np.full(len(body), hours)
+    return np.zeros(len(body))
+
+
+def _summary(body: list[list[str]], col: _Column, where: str) -> str:
+    """A metadata column in words: its distinct values (a temperature checked as a number) and its unit."""
+    if col.quantity == "temperature":
+        v = _values(body, col, where)
+        v = v[np.isfinite(v)]
+        lo, hi = (float(v.min()), float(v.max())) if v.size else (math.nan, math.nan)
+        unit = "°" + col.unit.upper().replace("°", "").removeprefix("DEG") if col.unit else ""
+        return f"{lo:g} {unit}" if lo == hi else f"{lo:g} to {hi:g} {unit}"
+    values = list(dict.fromkeys(c for c in _cells(body, col) if c))
+    return loading.one_line(", ".join(values), 200)
+
+
 def write_csv(path: str | Path, data: Data) -> None:
     """Write a measurement file in MPa, um, mD·ft."""
-    mdft = _COND["conductivity_mD_ft"]
+    mdft = _MDFT
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["closure_pressure_MPa", "time_h", "width_um", "sigma_width_um", "conductivity_mD_ft",
@@ -250,18 +442,33 @@ def write_csv(path: str | Path, data: Data) -> None:
                         f(data.sigma_conductivity[i], mdft)])
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+#: Keys of a case section of which a case names one: a series override naming one replaces the base's.
+EXCLUSIVE_KEYS = {"proppant": ("sieve", "diameter", "size_distribution"),
+                  "concentration": ("layers", "areal_density")}
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any], top: bool = True) -> dict[str, Any]:
+    """``over`` laid onto ``base``, section by section. A series override of the size specification (or the
+    concentration) replaces the base's: ``proppant: {diameter: 0.6 mm}`` drops the base's ``sieve``, instead of
+    the case refusing two of them (which one case file still does)."""
     out = copy.deepcopy(base)
     for k, v in over.items():
+        if top and k in EXCLUSIVE_KEYS and isinstance(v, dict):
+            old = out.get(k)
+            if isinstance(old, str) and k == "proppant":  # `proppant: sand` is `{type: sand}`
+                old = {"type": old}
+            if isinstance(old, dict) and any(key in v for key in EXCLUSIVE_KEYS[k]):
+                old = {key: val for key, val in old.items() if key not in EXCLUSIVE_KEYS[k]}
+            out[k] = old
         if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
+            out[k] = _merge(out[k], v, top=False)
         else:
             out[k] = copy.deepcopy(v)
     return out
 
 
 _STUDY_FIELDS = {"name", "base", "free", "model", "ledger", "series", "description"}
-_SERIES_FIELDS = {"name", "case", "overrides", "conditions", "data"}
+_SERIES_FIELDS = {"name", "case", "overrides", "conditions", "data", "uncertainty"}
 
 
 def load_study(path: str | Path) -> Study:
@@ -371,7 +578,64 @@ def _series(item: Any, i: int, base: dict[str, Any], root: Path, inputs: list[Pa
         raise StudyError(f"{f}.data: {show(item['data'])} must be the path of a CSV file")
     inputs.append(root / item["data"])
     # named as the study writes it: the refusal already names the study's own path
-    return Series(name, c, conditions, read_csv(root / item["data"], str(item["data"])), overrides)
+    data = read_csv(root / item["data"], str(item["data"]), _uncertainty(item.get("uncertainty"), f))
+    _check_sheet(data, c, f)
+    return Series(name, c, conditions, data, overrides)
+
+
+#: What a series' ``uncertainty:`` may say of a column without a ``sigma_…`` column: a percentage of the value
+#: (0 to 100 %) or an amount in the quantity's unit.
+_UNCERTAINTY = {"width": ("length", 1e-3, "mm"), "conductivity": ("conductivity", _MDFT, "mD*ft"),
+                "permeability": ("permeability", units.DARCY, "darcy")}
+
+
+def _uncertainty(value: Any, f: str) -> dict[str, tuple[str, float]]:
+    """A series' ``uncertainty: {conductivity: 10 %, width: 20 um}``: quantity -> (relative|absolute, amount SI)."""
+    section = value or {}
+    if not isinstance(section, dict):
+        raise StudyError(f"{f}.uncertainty: must be a mapping such as {{conductivity: 10 %}}, got {show(section)}")
+    out = {}
+    for key, raw in section.items():
+        field_name = f"{f}.uncertainty.{loading.key_text(key)}"
+        if key not in _UNCERTAINTY:
+            raise StudyError(f"{field_name}: unknown quantity; allowed: {', '.join(_UNCERTAINTY)}")
+        m = re.fullmatch(r"\s*(\d+\.?\d*(?:[eE][-+]?\d+)?)\s*%\s*", raw) if isinstance(raw, str) else None
+        if m:
+            pct = float(m.group(1))
+            if not 0 < pct <= 100:
+                raise StudyError(f"{field_name}: {show(raw)} is out of range; allowed above 0 to 100 %")
+            out[key] = ("relative", pct / 100.0)
+            continue
+        dim, scale, unit = _UNCERTAINTY[key]
+        try:
+            si = units.parse(raw, dim, field_name)
+            out[key] = ("absolute", case_mod.check_range(si, field_name, 1e-9 * scale, 1e6 * scale, unit, dim,
+                                                         given=raw))
+        except (CaseError, units.UnitError) as exc:
+            raise StudyError(f"{exc} (or a percentage such as '10 %')") from None
+    return out
+
+
+def _check_sheet(data: Data, c: Any, f: str) -> None:
+    """A sheet that states its proppant's concentration or mesh must agree with the series' case: the model
+    would otherwise be compared with a different pack than the one measured."""
+    stated = data.metadata.get("concentration")
+    if stated is not None:
+        try:
+            rho = units.parse(stated, "areal_density", f"{f}: the sheet's # concentration")
+        except units.UnitError as exc:
+            raise StudyError(str(exc)) from None
+        have = c.concentration.areal_density
+        if have is None or abs(have - rho) > 0.01 * rho:
+            has = f"{have / units.UNITS['areal_density']['lb/ft2']:.3g} lb/ft2" if have else \
+                f"{c.concentration.layers} layer(s)"
+            raise StudyError(f"{f}: the sheet states concentration {show(stated)} but the case has {has}; "
+                             f"set overrides.concentration.areal_density: {stated}")
+    mesh = data.metadata.get("mesh") or data.metadata.get("sieve")
+    if mesh is not None and mesh.strip() in materials.SIEVES and c.size_label in materials.SIEVES \
+            and c.size_label != mesh.strip():
+        raise StudyError(f"{f}: the sheet states mesh {show(mesh)} but the case has sieve {c.size_label!r}; "
+                         f"set overrides.proppant.sieve: {mesh.strip()}")
 
 
 def _conditions(value: Any, f: str) -> dict[str, float]:

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from proppant_wf.case import units
+from proppant_wf.evidence.measurements import HOLD_KEYS
 
 MDFT = units.UNITS["conductivity"]["mD*ft"]
 
@@ -24,38 +25,75 @@ def _png(fig) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
 
 
-def _plots(study, result) -> list[tuple[str, str]]:
+def _pressure_axes(ax) -> None:
+    """Closure pressure in MPa below and in psi above (data sheets state psi)."""
+    ax.set_xlabel("closure pressure (MPa)")
+    top = ax.secondary_xaxis("top", functions=(lambda mpa: mpa * 1e6 / units.PSI, lambda psi: psi * units.PSI / 1e6))
+    top.set_xlabel("closure pressure (psi)", fontsize=8)
+    top.tick_params(labelsize=7)
+
+
+def _curves(study, result, ledger) -> list[list[tuple[str, str, Any]]]:
+    """Per series, the model curves to draw: (label, line style, prediction). With a ledger, the fast model of
+    every ledger step (before and after each added mechanism; the last is the current model); the solver
+    chain's predictions besides, at full fidelity."""
+    from proppant_wf.evidence.calibrate import predict_series
+
+    full = result.get("fidelity") == "full"
+    out = []
+    for row, s in zip(result["series"], study.series, strict=True):
+        curves = []
+        if full or not ledger:
+            curves.append(("full model (solver chain)" if full else "fast model", "s-" if full else "-",
+                           row["prediction"]))
+        for i, entry in enumerate(ledger):
+            style = "--" if full or i < len(ledger) - 1 else "-"
+            curves.append((f"{i}: {entry['version']}" + (" (fast model)" if full else ""), style,
+                           predict_series(s, entry["mechanisms"], entry["scales"])))
+        out.append(curves)
+    return out
+
+
+def _series_plot(s, curves) -> str:
+    """One series: a panel per measured quantity (none for what the series did not measure)."""
+    import matplotlib.pyplot as plt
+
+    d = s.data
+    panels = [q for q, has in (("width", d.has_width), ("conductivity", d.has_conductivity)) if has]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.4), squeeze=False)
+    order = np.lexsort((d.time_h, d.pressure))
+    p = d.pressure[order] / 1e6
+    for ax, q in zip(axes[0], panels, strict=True):
+        scale, ylabel = (1e-3, "width (mm)") if q == "width" else (MDFT, "conductivity (mD·ft)")
+        value, sigma = getattr(d, q)[order], getattr(d, "sigma_" + q)[order]
+        ax.errorbar(p, value / scale, yerr=sigma / scale, fmt="o", ms=3, color="k", label="measured")
+        for label, style, pred in curves:
+            ax.plot(p, getattr(pred, q)[order] / scale, style, ms=4, lw=1.2, label=label)
+        ax.set(ylabel=ylabel, title=f"{s.name}: {q}", yscale="log" if q == "conductivity" else "linear")
+        _pressure_axes(ax)
+    axes[0][-1].legend(fontsize=7)
+    return _png(fig)
+
+
+def _plots(study, result, ledger=()) -> list[tuple[str, str]]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out = []
-    for row, s in zip(result["series"], study.series, strict=True):
-        d, pred = s.data, row["prediction"]
-        fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
-        order = np.lexsort((d.time_h, d.pressure))
-        p = d.pressure[order] / 1e6
-        if d.has_width:
-            axes[0].errorbar(p, d.width[order] * 1e3, yerr=d.sigma_width[order] * 1e3, fmt="o", ms=3, label="measured")
-        label = "full model (solver chain)" if result.get("fidelity") == "full" else "fast model"
-        axes[0].plot(p, pred.width[order] * 1e3, "-" if result.get("fidelity") != "full" else "s-", ms=4,
-                     label=label)
-        axes[0].set(xlabel="closure pressure (MPa)", ylabel="width (mm)", title=s.name)
-        if d.has_conductivity:
-            axes[1].errorbar(p, d.conductivity[order] / MDFT, yerr=d.sigma_conductivity[order] / MDFT, fmt="o", ms=3)
-        axes[1].plot(p, pred.conductivity[order] / MDFT, "-" if result.get("fidelity") != "full" else "s-", ms=4)
-        axes[1].set(xlabel="closure pressure (MPa)", ylabel="conductivity (mD·ft)", yscale="log")
-        axes[0].legend(fontsize=8)
-        out.append((f"{s.name}: model against measurement", _png(fig)))
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-    for row, s in zip(result["series"], study.series, strict=True):
-        ax[0].plot(s.data.pressure / 1e6, row["residual_width"], "o", ms=3, label=s.name)
-        ax[1].plot(s.data.pressure / 1e6, row["residual_conductivity"], "o", ms=3)
-    for a, lab in zip(ax, ("width", "log conductivity"), strict=True):
+    out = [(f"{s.name}: model against measurement", _series_plot(s, curves))
+           for s, curves in zip(study.series, _curves(study, result, list(ledger)), strict=True)]
+    kinds = [(k, lab) for k, lab, has in (("residual_width", "width", any(s.data.has_width for s in study.series)),
+             ("residual_conductivity", "log conductivity", any(s.data.has_conductivity for s in study.series)))
+             if has]
+    fig, ax = plt.subplots(1, len(kinds), figsize=(4.6 * len(kinds), 3.4), squeeze=False)
+    for a, (k, lab) in zip(ax[0], kinds, strict=True):
+        for row, s in zip(result["series"], study.series, strict=True):
+            a.plot(s.data.pressure / 1e6, row[k], "o", ms=3, label=s.name)
         a.axhspan(-2, 2, color="0.9")
-        a.set(xlabel="closure pressure (MPa)", ylabel=f"standardized residual, {lab}")
-    ax[0].legend(fontsize=7)
+        a.set(ylabel=f"standardized residual, {lab}")
+        _pressure_axes(a)
+    ax[0][0].legend(fontsize=7)
     out.append(("residuals against closure pressure", _png(fig)))
     keys = [k for k in result["series"][0]["covariates"]
             if np.ptp([r["covariates"][k] for r in result["series"]]) > 0]
@@ -70,6 +108,24 @@ def _plots(study, result) -> list[tuple[str, str]]:
             a.set(xlabel=k, ylabel="standardized residual")
         out.append(("residuals against the covariates that vary between series", _png(fig)))
     return out
+
+
+def _sheet_metadata(study) -> list[str]:
+    """What the data sheets state beyond the numbers: shown, and said plainly that the model does not use it."""
+    e = html.escape
+    rows = [(s.name, k, v) for s in study.series for k, v in s.data.metadata.items()]
+    if not rows:
+        return []
+    used = {"conductivity": "yes (converted)", **{k: "yes: time at pressure" for k in HOLD_KEYS},
+            "concentration": "checked against the case", "mesh": "checked against the case",
+            "sieve": "checked against the case"}
+    parts = ["<h2>What the data sheets state</h2><p>Recorded from the measurement files. The fast model does not"
+             " use temperature, fluid or any other entry marked <i>no</i>: it has no temperature or fluid"
+             " dependence.</p><table><tr><th>series</th><th>entry</th><th>value</th><th>used by the model</th></tr>"]
+    parts.extend(f"<tr><td>{e(n)}</td><td>{e(k)}</td><td>{e(v)}</td><td>{e(used.get(k, 'no'))}</td></tr>"
+                 for n, k, v in rows)
+    parts.append("</table>")
+    return parts
 
 
 def _ledger_plot(ledger) -> str:
@@ -114,7 +170,23 @@ def _fidelity(result: dict[str, Any]) -> list[str]:
     return parts
 
 
+def verdict(result: dict[str, Any], ledger: list[dict[str, Any]]) -> str:
+    """The report's verdict in one sentence: does the model fit within the uncertainty, and what the last
+    ledger step did."""
+    chi = result["reduced_chi2"]
+    words = (f"the model fits the measurements within their uncertainty (reduced chi2 {chi:.3g})"
+             if 0.5 <= chi <= 2.0 else
+             f"the model does not fit (reduced chi2 {chi:.3g}; within uncertainty it would be 0.5 to 2)"
+             if chi > 2.0 else f"the model fits better than the stated uncertainty allows (reduced chi2 {chi:.3g}:"
+             " the uncertainties may be overstated)")
+    if len(ledger) > 1:
+        words += (f"; the last ledger step ({ledger[-1]['version']}) took the reduced chi2 from "
+                  f"{ledger[-2]['reduced_chi2']:.3g} to {ledger[-1]['reduced_chi2']:.3g}")
+    return words[0].upper() + words[1:] + "."
+
+
 def write(study, result: dict[str, Any], ledger: list[dict[str, Any]], path: str | Path) -> Path:
+    """Write the HTML report (verdict, fidelity, where it fails, fit table, plots, sheet metadata, ledger)."""
     path = Path(path)
     e = html.escape
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{e(study.name)}: model vs measurement</title>",
@@ -123,6 +195,7 @@ def write(study, result: dict[str, Any], ledger: list[dict[str, Any]], path: str
              f"<h1>{e(study.name)}</h1>",
              f"<p>Model: embedment{''.join(' + ' + e(m) for m in result['mechanisms'])}; "
              f"reduced chi2 = {result['reduced_chi2']:.3g} over {result['n']} points.</p>",
+             f"<h2>Verdict</h2><p class='verdict'>{e(verdict(result, ledger))}</p>",
              *_fidelity(result),
              "<h2>Where it fails</h2><ul>", *[f"<li>{e(w)}</li>" for w in result["where_it_fails"]], "</ul>",
              "<h2>Fit per series</h2><table><tr><th>series</th><th>points</th><th>chi2/n</th><th>failures</th></tr>"]
@@ -130,8 +203,9 @@ def write(study, result: dict[str, Any], ledger: list[dict[str, Any]], path: str
         parts.append(f"<tr><td>{e(row['series'])}</td><td>{row['n']}</td><td>{row['reduced_chi2']:.3g}</td>"
                      f"<td>{e('; '.join(row['failures']) or 'within uncertainty')}</td></tr>")
     parts.append("</table>")
-    for title, uri in _plots(study, result):
+    for title, uri in _plots(study, result, ledger):
         parts.append(f"<h3>{e(title)}</h3><img src='{uri}'>")
+    parts.extend(_sheet_metadata(study))
     if ledger:
         parts.append("<h2>Error ledger</h2>")
         parts.append(f"<img src='{_ledger_plot(ledger)}'>")

@@ -29,7 +29,7 @@ TRUE_PARAMETERS = {  # a hidden effect's parameters when none are given (SI)
     "roughness": {"amplitude": 40e-6},
     "fines": {"fines_yield": 0.02},
     "plasticity": {"cohesion": 20e6},
-    "creep": {"rate": 0.1},
+    "creep": {"modulus_ratio": 0.5},
 }
 
 BASE_CASE = {"proppant": {"type": "ceramic", "sieve": "20/40"}, "concentration": {"layers": 1},

@@ -16,6 +16,24 @@ design:                                # ... or a seeded Latin hypercube within 
 
 Each point is a full case (validated like any case file: an invalid value names the sweep field and
 the point) with a stable, readable name and a content hash.
+
+Two optional sections serve studies of several configurations at several sizes (the paper's figures,
+``cases/paper/``):
+
+```yaml
+series:                                # named overrides of the base, each crossed with the grid
+  monolayer: {concentration.layers: 1}
+  rough: {mechanisms: {roughness: {amplitude: 50 um}}}
+scale: reduced                         # the scale used when none is asked for
+scales:                                # named sizes of the same design
+  reduced: {set: {plates.length_x: 4 mm, flow.voxel: 0.04 mm}}
+  tiny: {set: {...}, grid: {rock.youngs_modulus: [1 GPa, 20 GPa]}, series: [monolayer]}
+```
+
+A file with series needs no grid (one point per series). A scale ``set``s fields first, then the series'
+fields, then the grid's; its ``grid`` replaces the value lists of grid fields and its ``series`` keeps only
+the series named. A field without a dot (``proppant: {...}``) replaces the whole section. A sweep with
+scales runs in ``runs/<name>-<scale>``, so the scales of one file never share point folders.
 """
 
 from __future__ import annotations
@@ -38,7 +56,8 @@ from proppant_wf.workflow.workspace import data_hash
 
 _SAFE = re.compile(r"[A-Za-z0-9_.-]{1,60}")  # matched whole: one folder name under runs/
 _FIELD = re.compile(r"[a-z_]+(\.[a-z_]+)*")  # matched whole: no newline after the field path
-_SECTIONS = {"name", "base", "grid", "design", "slurm", "pbs", "local"}
+_SECTIONS = {"name", "base", "grid", "design", "slurm", "pbs", "local", "series", "scale", "scales"}
+_SCALE_KEYS = {"set", "grid", "series"}
 #: Most points a sweep may expand to: each is a full solver run, and each is validated before any starts.
 MAX_POINTS = 10_000
 
@@ -60,30 +79,60 @@ class Sweep:
     path: Path
     points: tuple[Point, ...]
     settings: dict[str, Any]  # executor sections (slurm, pbs, local), checked (proppant_wf.hpc.batch)
+    scale: str | None = None  # the scale expanded (None: the file has no scales)
 
 
-def load(path: str | Path) -> Sweep:
-    """Read, expand and validate a sweep file: every section, then every point as a whole case."""
+def load(path: str | Path, scale: str | None = None) -> Sweep:
+    """Read, expand and validate a sweep file: every section, then every point as a whole case.
+
+    ``scale`` picks one of the file's ``scales`` (default: its ``scale:``, else its first); a file without
+    scales refuses any.
+    """
     path = Path(path)
     data = loading.load_yaml(path, f"sweep file {show(str(path), 200)}") or {}
     if not isinstance(data, dict):
         raise CaseError(f"sweep file {show(str(path), 200)}: must be a mapping")
     key = loading.unknown_key(data, _SECTIONS)
     if key is not None:
-        raise CaseError(f"{key}: unknown sweep section; allowed: name, base, grid, design, slurm, pbs, local")
+        raise CaseError(f"{key}: unknown sweep section; allowed: {', '.join(sorted(_SECTIONS))}")
     name = _name(data.get("name", path.stem))
+    scale, chosen = _scale(data, scale)
+    if scale is not None:
+        name = _name(f"{name}-{scale}")
     settings = {"slurm": batch.check_batch("slurm", data.get("slurm")),
                 "pbs": batch.check_batch("pbs", data.get("pbs")), "local": batch.check_local(data.get("local"))}
     base = load_base(data.get("base"), path.parent)
-    if ("grid" in data) == ("design" in data):
-        raise CaseError("grid: give exactly one of grid or design")
-    assignments = _grid(data["grid"]) if "grid" in data else _design(data["design"])
+    if ("grid" in data) == ("design" in data) and not ("series" in data and "grid" not in data):
+        raise CaseError("grid: give exactly one of grid or design (or only series)")
+    for field_path, value in _overrides(chosen.get("set"), f"scales.{scale}.set").items():
+        _set(base, field_path, value)
+    series = _series(data.get("series"), chosen.get("series"), scale)
+    if "grid" in chosen:  # a scale's grid replaces lists of the file's grid, and only those
+        lists = chosen["grid"]
+        if not isinstance(lists, dict) or not isinstance(data.get("grid"), dict):
+            raise CaseError(f"scales.{scale}.grid: must map fields of the sweep's grid to lists of values")
+        unknown = [k for k in lists if k not in data["grid"]]
+        if unknown:
+            raise CaseError(f"scales.{scale}.grid.{loading.key_text(unknown[0])}: not a field of grid")
+    if "grid" in data:
+        grid = data["grid"]
+        if isinstance(grid, dict) and "grid" in chosen:
+            grid = {**grid, **chosen["grid"]}
+        assignments = _grid(grid)
+    else:
+        assignments = _design(data["design"]) if "design" in data else [{}]
+    if len(series) * len(assignments) > MAX_POINTS:
+        raise CaseError(f"series: {len(series) * len(assignments):,} points; a sweep may have at most "
+                        f"{MAX_POINTS:,}")
     points = []
-    for index, values in enumerate(assignments):
+    for index, (series_name, overrides, values) in enumerate(
+            (n, o, v) for n, o in series.items() for v in assignments):
         case_data = copy.deepcopy(base)
-        for field_path, value in values.items():
+        for field_path, value in {**overrides, **values}.items():
             _set(case_data, field_path, value)
-        label = "-".join(_short(f, v) for f, v in values.items())
+        if series_name:  # the series is a value of the point: it is a column of the collected table
+            values = {"series": series_name, **values}
+        label = "-".join(str(v) if f == "series" else _short(f, v) for f, v in values.items())
         # cut to the longest case name: it names the point's folder (names of before stay as they were)
         point_name = (f"{name}-{index:03d}" + (f"-{label}" if label else ""))[:MAX_NAME_CHARS]
         case_data["name"] = point_name
@@ -92,7 +141,60 @@ def load(path: str | Path) -> Sweep:
         except CaseError as exc:
             raise CaseError(f"point {index} ({describe(values, 50)}): {exc}") from None
         points.append(Point(index, point_name, values, case_data, data_hash(case_data)[:12]))
-    return Sweep(name, path, tuple(points), settings)
+    return Sweep(name, path, tuple(points), settings, scale)
+
+
+def _scale(data: dict[str, Any], asked: str | None) -> tuple[str | None, dict[str, Any]]:
+    """The scale to expand and its entry (``{}`` for a file without scales)."""
+    scales = data.get("scales")
+    if scales is None:
+        if asked is not None or "scale" in data:
+            raise CaseError(f"--scale: {show(asked or data.get('scale'))}: this sweep file has no scales")
+        return None, {}
+    if not isinstance(scales, dict) or not scales:
+        raise CaseError("scales: must map scale names to {set, grid, series}")
+    bad = next((k for k in scales if not isinstance(k, str) or not _SAFE.fullmatch(k) or len(k) > 30), None)
+    if bad is not None:
+        raise CaseError(f"scales.{loading.key_text(bad)}: a scale name is letters, digits, '_', '-', '.'")
+    scale = asked if asked is not None else data.get("scale", next(iter(scales)))
+    if not isinstance(scale, str) or scale not in scales:
+        raise CaseError(f"--scale: {show(scale)} is not a scale of this sweep; allowed: {', '.join(scales)}")
+    entry = scales[scale] if scales[scale] is not None else {}
+    if not isinstance(entry, dict):
+        raise CaseError(f"scales.{scale}: must be a mapping with set, grid or series")
+    key = loading.unknown_key(entry, _SCALE_KEYS)
+    if key is not None:
+        raise CaseError(f"scales.{scale}.{key}: unknown field; allowed: grid, series, set")
+    return scale, entry
+
+
+def _overrides(value: Any, label: str) -> dict[str, Any]:
+    """A mapping of case field paths to values (``{}`` for none)."""
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise CaseError(f"{label}: must map case fields (e.g. plates.length_x) to values")
+    for key in value:
+        _check_field(f"{label}.{loading.key_text(key)}", key)
+    return dict(value)
+
+
+def _series(value: Any, kept: Any, scale: str | None) -> dict[str, dict[str, Any]]:
+    """The named series (``{"": {}}`` for none), only those a scale keeps."""
+    if value is None:
+        return {"": {}}
+    if not isinstance(value, dict) or not value:
+        raise CaseError("series: must map series names to overrides of the base")
+    for key in value:
+        if not isinstance(key, str) or not _SAFE.fullmatch(key) or len(key) > 30:
+            raise CaseError(f"series.{loading.key_text(key)}: a series name is letters, digits, '_', '-', '.'")
+    series = {k: _overrides(v, f"series.{k}") for k, v in value.items()}
+    if kept is None:
+        return series
+    if not isinstance(kept, list) or not kept or any(not isinstance(k, str) or k not in series for k in kept):
+        raise CaseError(f"scales.{scale}.series: {show(kept)} must list series of this sweep "
+                        f"({', '.join(series)})")
+    return {k: series[k] for k in kept}
 
 
 def describe(values: dict[str, Any], limit: int = 100) -> str:

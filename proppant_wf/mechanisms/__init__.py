@@ -7,6 +7,7 @@ default, prior) and acts only through hooks:
   :meth:`Mechanism.apply_to_case` and :meth:`Mechanism.material` (before a run),
   :meth:`Mechanism.plate_faces` (the fracture faces before the DEM sees them),
   :meth:`Mechanism.between_increments` (the grain set with per-grain stress after each closure pressure),
+  :meth:`Mechanism.hold_material` (the materials of each DEM step after time at pressure, ``hold:``),
   :meth:`Mechanism.pore_space` (the solid fraction before the flow solve) and
   :meth:`Mechanism.permeability` (after it). A mechanism lists the hooks it implements in ``chain_hooks``;
   one that lists none is not in the solver chain (:func:`in_solver_chain`): ``pwf run`` refuses a case
@@ -142,6 +143,12 @@ class Mechanism:
     def between_increments(self, grains: hooks.GrainSet, params: dict[str, float]) -> hooks.GrainSet:
         """The grain set after one closure pressure's hold (per-grain stress from all contacts, Eq. 3)."""
         return grains
+
+    def hold_material(self, props: dict[str, Any], params: dict[str, float], history: hooks.LoadHistory
+                      ) -> dict[str, Any]:
+        """Material properties of a DEM step after time at closure pressure (the case's ``hold:``), given the
+        load history the rock carried; called before every closure step of a case with ``hold:``."""
+        return props
 
     def pore_space(self, pores: hooks.PoreSpaceField, params: dict[str, float]) -> hooks.PoreSpaceField:
         """The voxelized pore space (solid fraction per voxel) before the flow solve."""
@@ -365,4 +372,8 @@ def chain_plan(case, fast_only: str = "refuse", mechanisms=None) -> ChainPlan:
         if hooks.PLATE_FACES in mech.chain_hooks and case.coupling.enabled:
             raise CaseError(f"mechanisms.{mech.name}: changes the plate faces, which the coupled FE plates do not "
                             f"take yet; set coupling.enabled: false to run it between rigid plates")
+    surface = getattr(case, "surface", None)
+    if surface is not None and surface.type != "smooth" and case.coupling.enabled:
+        raise CaseError(f"surface.type: {surface.type} faces are not taken by the coupled FE plates yet; set "
+                        f"coupling.enabled: false to run them between rigid plates")
     return ChainPlan(tuple(active), tuple(left_out))

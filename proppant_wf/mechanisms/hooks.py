@@ -9,6 +9,7 @@ hook                   when                                                  dat
 ``material``           before anything runs (through ``apply_to_case``)      material properties (dict)
 ``plate_faces``        before the DEM (and the FE plates) see the faces      :class:`PlateFaces`
 ``between_increments`` after each closure pressure's hold, before the next   :class:`GrainSet`
+``hold_material``      before each DEM step of a case with ``hold:``         materials, :class:`LoadHistory`
 ``pore_space``         after voxelizing, before the flow solve               :class:`PoreSpaceField`
 ``permeability``       after the flow solve                                  :class:`Permeability`
 =====================  ====================================================  ==================================
@@ -22,7 +23,8 @@ import numpy as np
 
 CASE, MATERIAL, PLATE_FACES = "apply_to_case", "material", "plate_faces"
 BETWEEN_INCREMENTS, PORE_SPACE, PERMEABILITY = "between_increments", "pore_space", "permeability"
-CHAIN_HOOKS = (CASE, MATERIAL, PLATE_FACES, BETWEEN_INCREMENTS, PORE_SPACE, PERMEABILITY)
+HOLD = "hold_material"  # the materials after a time at closure pressure (creep)
+CHAIN_HOOKS = (CASE, MATERIAL, PLATE_FACES, BETWEEN_INCREMENTS, PORE_SPACE, PERMEABILITY, HOLD)
 # the solvers themselves are the effect (embedment: the Hertz wall contacts and the FE plates): no hook to call
 INTRINSIC = "intrinsic"
 FLOW_HOOKS = (PORE_SPACE, PERMEABILITY)  # their parameters key the flow stages (their effect shows only there)
@@ -52,6 +54,18 @@ class GrainSet:
     @property
     def count(self) -> int:
         return int(self.grain_id.size)
+
+
+@dataclass(frozen=True)
+class LoadHistory:
+    """The closure pressures a DEM step's rock has carried: ``pressures`` (Pa, the seating and the closure
+    pressures so far, the current one last), each from ``starts`` (s, ascending) on; ``time`` (s) the time of the
+    step, ``hold_time`` (s) how long the current pressure has been held by then (the case's ``hold:``)."""
+
+    pressures: tuple[float, ...]
+    starts: tuple[float, ...]
+    time: float
+    hold_time: float
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,9 @@ Steps (arrays over the points, vectorized):
    delta = (9 F^2 / (16 E*^2 R))^(1/3),
    1/E* = (1-nu_r^2)/E_r + (1-nu_p^2)/E_p; the rock's share (1-nu_r^2)/E_r * E* is the embedment.
    Grain-grain contacts (E*_pp = E_p / (2(1-nu_p^2)), R/2) compress a multilayer's columns in series.
+   ``dem.contact_model: paper_linear`` (the paper's springs, physics/contact.py): the grain's own deformation is
+   the linear spring F / k_n of Eq. 2 (wall pi R E_a, grain-grain pi R E_a / 2) and the rock's indentation that
+   of a rigid sphere on it (Hertz with the rock's compliance alone), in series.
 5. Width: w = w0 + extra aperture - 2 (embedment + grain flattening) (monolayer) or - u (multilayer).
    Plate compliance 2 p h / E_r (the plates' own compression) is reported apart: it moves a
    displacement transducer but does not narrow the aperture.
@@ -37,7 +40,7 @@ import numpy as np
 from proppant_wf import mechanisms as mech_mod
 from proppant_wf.chain.pack import LOOSE_FRACTION
 from proppant_wf.models.prediction import Prediction
-from proppant_wf.physics import hertz
+from proppant_wf.physics import contact, hertz
 from proppant_wf.physics.porous import KOZENY_CARMAN  # one constant for both fidelities
 
 JAMMED_COVERAGE = 0.82  # projected-area fraction at which random discs jam (wall layer of a multilayer)
@@ -83,7 +86,8 @@ class State:
     """Sauter diameter, m: the flow diameter of Kozeny–Carman; fines and crushing fragments lower it
     (``fast_pore``; it then becomes an array over the points)."""
     rock_E: np.ndarray
-    """The rock's Young's modulus at each point, Pa (softening lowers it in ``fast_material``)."""
+    """The rock's Young's modulus at each point, Pa (``fast_material``: softening lowers it with soak time, creep
+    sets 1/J(t) at the point's time at pressure, the correspondence principle; physics/viscoelastic.py)."""
     rock_nu: float
     """The rock's Poisson ratio."""
     grain_E: float
@@ -108,7 +112,7 @@ class State:
     """Aperture of a polydisperse monolayer, m (only there: the grains taller than it carry the load)."""
     embedment: np.ndarray | None = None
     """Indentation of the rock per face, m: the rock's share of the Hertz approach when ``fast_embedment``
-    sees it, which may change it (creep and plasticity increase it); then limited to 0.95 grain radii."""
+    sees it, which may change it (plasticity increases it); then limited to 0.95 grain radii."""
     flattening: np.ndarray | None = None
     """The grain's own Hertz deformation at each face, m (the grain's share of the approach)."""
     porosity: np.ndarray | None = None
@@ -132,16 +136,29 @@ class PackGeometry:
 
 @dataclass(frozen=True)
 class ContactModuli:
-    """The Hertz moduli of a grain on the rock at each point: the compliances ``(1 - nu^2)/E`` and ``E*``."""
+    """The Hertz moduli of a grain on the rock at each point: the compliances ``(1 - nu^2)/E`` and ``E*``.
+
+    ``apparent_modulus``: the paper_linear law's E_a (None: Hertz). The Hertz part is then the rock's alone
+    (``grain_c`` 0, ``E*`` the rock's), and the grain deforms by its linear springs (physics/contact.py)."""
 
     rock_c: np.ndarray
     grain_c: float
     e_star: np.ndarray
+    apparent_modulus: float | None = None
 
     @classmethod
     def of(cls, s: State) -> ContactModuli:
-        return cls(hertz.compliance(s.rock_E, s.rock_nu), hertz.compliance(s.grain_E, s.grain_nu),
+        rock_c = hertz.compliance(s.rock_E, s.rock_nu)
+        if s.case.dem.contact_model == contact.PAPER_LINEAR:
+            return cls(rock_c, 0.0, 1.0 / rock_c, s.case.proppant.apparent_modulus)
+        return cls(rock_c, hertz.compliance(s.grain_E, s.grain_nu),
                    hertz.effective_modulus(s.rock_E, s.rock_nu, s.grain_E, s.grain_nu))
+
+    def wall_stiffness(self, radius):
+        """The grain's linear wall spring pi R E_a (N/m); infinite under Hertz (no linear part)."""
+        if self.apparent_modulus is None:
+            return np.inf
+        return contact.wall_stiffness(radius, self.apparent_modulus)
 
 
 def _layers(case, disc: float, volume: float) -> tuple[float, float]:
@@ -168,12 +185,14 @@ def _size_sample(distribution) -> np.ndarray:
     return np.sort(distribution.sample(20_000, np.random.default_rng(54321)))
 
 
-def _monolayer_closure(d: np.ndarray, n_a: float, p: np.ndarray,
-                       e_star: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _monolayer_closure(d: np.ndarray, n_a: float, p: np.ndarray, e_star: np.ndarray,
+                       apparent_modulus: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Aperture w(p) of a polydisperse monolayer, the loaded grains per area and their mean radius.
 
     Each grain taller than w is squeezed by d - w, shared by its two Hertz grain-face contacts:
-    F_i = 4/3 E* sqrt(R_i) ((d_i - w)/2)^(3/2); the closure stress is n_a <F_i> (bisection in w).
+    F_i = 4/3 E* sqrt(R_i) ((d_i - w)/2)^(3/2); the closure stress is n_a <F_i> (bisection in w). With
+    ``apparent_modulus`` (paper_linear) each contact is the rock's Hertz indentation in series with the grain's
+    spring pi R_i E_a (:func:`proppant_wf.physics.contact.series_force`).
     """
     e_star = np.broadcast_to(e_star, p.shape)
     lo = np.full_like(p, 0.3 * d.min())
@@ -181,7 +200,11 @@ def _monolayer_closure(d: np.ndarray, n_a: float, p: np.ndarray,
 
     def stress(w: np.ndarray) -> np.ndarray:
         gap = np.clip(d[None, :] - w[:, None], 0.0, None) / 2.0
-        force = hertz.hertz_force(gap, d[None, :] / 2.0, e_star[:, None])
+        if apparent_modulus is None:
+            force = hertz.hertz_force(gap, d[None, :] / 2.0, e_star[:, None])
+        else:
+            hertz_part = hertz.approach_coefficient(d[None, :] / 2.0) * e_star[:, None] ** (-2.0 / 3.0)
+            force = contact.series_force(gap, hertz_part, contact.wall_stiffness(d[None, :] / 2.0, apparent_modulus))
         return n_a * force.mean(axis=1)
 
     for _ in range(40):  # 2^-40 of the size range
@@ -216,8 +239,14 @@ def _columns(case, layers: float, n_a: float, volume: float, ds: float) -> dict[
     # grain-grain contacts (R_eff = d_s/4); the approach is coefficient * E*^(-2/3) * F^(2/3)
     a_wall = hertz.approach_coefficient(ds / 2.0)
     a_pair = (chain - 1.0) * hertz.approach_coefficient(ds / 4.0)
+    # paper_linear: the grains' springs in series instead (two walls and chain - 1 grain-grain contacts)
+    linear = case.dem.contact_model == contact.PAPER_LINEAR
+    e_a = case.proppant.apparent_modulus
+    springs = (2.0 / contact.wall_stiffness(ds / 2.0, e_a) + (chain - 1.0) / contact.pair_stiffness(
+        ds / 2.0, ds / 2.0, e_a)) if linear else 0.0
     return {"w0": slab if direct else n_a * volume / (1.0 - JAMMED_POROSITY), "direct": direct, "n_w": n_w,
-            "growth": 2.0 * math.pi * ds * n_w**2, "a_wall": a_wall, "a_pair": a_pair}
+            "growth": 2.0 * math.pi * ds * n_w**2, "a_wall": a_wall, "a_pair": 0.0 if linear else a_pair,
+            "springs": float(springs)}
 
 
 def _column_closure(columns: dict[str, Any], p: np.ndarray, e_star: np.ndarray, grain_E: float,
@@ -227,16 +256,28 @@ def _column_closure(columns: dict[str, Any], p: np.ndarray, e_star: np.ndarray, 
     A column compressed by x carries F = (x / a)^(3/2), a = 2 a_wall E*^(-2/3) + a_pair E*_pp^(-2/3).
     Seated on its tallest column (GW): p = n_c'(u) int_0^u F(u - g) dg = 2/5 growth a^(-3/2) u^(5/2);
     jammed: p = n_w F(u). ``share``: the fraction of the columns left (roughness, crushing).
+    paper_linear (``columns["springs"]`` = b > 0, the grains' spring compliances in series): x(F) = a F^(2/3) + b F,
+    so int_0^u F dx = F x - int_0^F x dF' = 2/5 a F^(5/3) + b F^2 / 2 = p / growth, solved for F by bisection.
     """
     e_pp = hertz.pair_modulus(grain_E, grain_nu)
     a = 2.0 * columns["a_wall"] * e_star ** (-2.0 / 3.0) + columns["a_pair"] * e_pp ** (-2.0 / 3.0)
+    b = columns["springs"]
     if columns["direct"]:
         growth = columns["growth"] * share
-        u = (2.5 * p * a**1.5 / growth) ** 0.4
+        if b:
+            lo, hi = np.zeros_like(p), np.sqrt(2.0 * p / (growth * b))  # the springs alone bound F
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                low = 0.4 * a * mid ** (5.0 / 3.0) + 0.5 * b * mid**2 < p / growth
+                lo, hi = np.where(low, mid, lo), np.where(low, hi, mid)
+            force = 0.5 * (lo + hi)
+            u = a * force ** (2.0 / 3.0) + b * force
+        else:
+            u = (2.5 * p * a**1.5 / growth) ** 0.4
         loaded = np.maximum(growth * u, 1e-30)
     else:
         loaded = columns["n_w"] * share
-        u = a * (p / loaded) ** (2.0 / 3.0)
+        u = a * (p / loaded) ** (2.0 / 3.0) + b * p / loaded
     return u, loaded
 
 
@@ -260,7 +301,7 @@ def predict(case, pressures=None, time_h=None, mechanisms=None, conditions: dict
         m.fast_material(s, params)
     wall_factor = s.n_wall / pack.n_wall  # mechanisms (roughness) change the share of grains on a face
     moduli = ContactModuli.of(s)
-    contact_loads(s, pack, active, moduli.e_star)
+    contact_loads(s, pack, active, moduli)
     closure = hertz_indentation(s, pack, active, moduli, wall_factor)
     width = fracture_width(s, pack, closure)
     pore_space(s, pack, width, closure, active)
@@ -317,7 +358,7 @@ def initial_state(case, p: np.ndarray, t: np.ndarray, pack: PackGeometry, scales
                  fines=np.zeros_like(p), k_factor=np.ones_like(p))
 
 
-def contact_loads(s: State, pack: PackGeometry, active, e_star: np.ndarray) -> None:
+def contact_loads(s: State, pack: PackGeometry, active, moduli: ContactModuli) -> None:
     """Step 3: the mean load per wall contact ``s.force``, self-consistent with crushing (``fast_load``); a
     polydisperse monolayer's aperture ``s.poly_width``."""
     p = s.p
@@ -335,7 +376,8 @@ def contact_loads(s: State, pack: PackGeometry, active, e_star: np.ndarray) -> N
     if pack.mono is not None:
         # polydisperse monolayer: only the grains taller than the aperture carry the closure stress;
         # crushed grains drop out and the aperture closes until enough others carry it
-        s.poly_width, _, _ = _monolayer_closure(pack.mono, pack.n_a * (1.0 - s.crushed), p, e_star)
+        s.poly_width, _, _ = _monolayer_closure(pack.mono, pack.n_a * (1.0 - s.crushed), p, moduli.e_star,
+                                                moduli.apparent_modulus)
 
 
 @dataclass(frozen=True)
@@ -361,13 +403,14 @@ def hertz_indentation(s: State, pack: PackGeometry, active, moduli: ContactModul
         u, loaded = _column_closure(pack.columns, p, e_star, s.grain_E, s.grain_nu, share)
         s.force = p / loaded  # mean load on a wall contact (the foot of a column)
         approach = pack.columns["a_wall"] * e_star ** (-2.0 / 3.0) * s.force ** (2.0 / 3.0)
+        spring = contact.linear_approach(s.force, moduli.wall_stiffness(s.radius))
     elif pack.mono is None:
         approach = hertz.hertz_approach(s.force, s.radius, e_star)  # sphere on a half-space
+        spring = contact.linear_approach(s.force, moduli.wall_stiffness(s.radius))
     else:
-        # each carrying grain is squeezed by d_i - w; fewer grains on a face (wall_factor) load each more
-        approach = 0.5 * (pack.initial_width - s.poly_width) * wall_factor ** (-2.0 / 3.0)
+        approach, spring = _tallest_grain(s, pack, moduli, wall_factor)
     s.embedment = approach * moduli.rock_c * e_star
-    s.flattening = approach * moduli.grain_c * e_star
+    s.flattening = approach * moduli.grain_c * e_star + spring  # the paper_linear grain's spring (Hertz: 0)
     elastic = np.minimum(s.embedment, 0.95 * s.radius)
     for m, params in active:
         m.fast_embedment(s, params)
@@ -375,11 +418,25 @@ def hertz_indentation(s: State, pack: PackGeometry, active, moduli: ContactModul
     return Closure(u, loaded, elastic)
 
 
+def _tallest_grain(s: State, pack: PackGeometry, moduli: ContactModuli, wall_factor: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """A polydisperse monolayer's Hertz approach and linear spring approach at the tallest grain's contacts, which
+    are squeezed by (d_max - w) / 2 each; fewer grains on a face (wall_factor) load each more."""
+    gap = 0.5 * (pack.initial_width - s.poly_width)
+    if moduli.apparent_modulus is None:
+        return gap * wall_factor ** (-2.0 / 3.0), np.zeros_like(gap)
+    radius = 0.5 * pack.initial_width
+    hertz_part = hertz.approach_coefficient(radius) * moduli.e_star ** (-2.0 / 3.0)
+    k = moduli.wall_stiffness(radius)
+    force = contact.series_force(gap, hertz_part, k) / wall_factor
+    return hertz_part * force ** (2.0 / 3.0), contact.linear_approach(force, k)
+
+
 def fracture_width(s: State, pack: PackGeometry, closure: Closure) -> np.ndarray:
     """Step 5: the aperture, face to face (at least 5 % of d_s)."""
     w0 = pack.initial_width
     if pack.columns is not None:
-        # the mechanisms' extra indentation (creep, plasticity) sinks every column further into both faces
+        # the mechanisms' extra indentation (plasticity) sinks every column further into both faces
         width = w0 + s.extra_aperture - closure.u - 2.0 * (s.embedment - closure.elastic)
     else:
         width = w0 + s.extra_aperture - 2.0 * (s.embedment + s.flattening)

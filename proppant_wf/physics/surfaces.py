@@ -18,13 +18,33 @@ Conventions (docs/coupling.md):
 
 Callers: ``chain/rock.py`` (means of the FE faces, in the rock subprocess: numpy only), ``chain/coupling.py``
 (mean lines and roughness of each rock iteration).
+
+Rough fracture faces (docs/inputs.md ``surface:``, docs/mechanisms.md "roughness"):
+
+* :class:`SelfAffine` is a periodic, self-affine height field given by its power spectrum: RMS height, Hurst
+  exponent ``H`` and two cutoff *wavelengths* in metres, fixed independently of any mesh. The 2-D spectrum is
+  ``C(q) ~ q^(-2(1+H))`` between the long cutoff (below it, the roll-off: flat) and the short cutoff (above it:
+  nothing). The Fourier coefficients of every mode the cutoffs let through are drawn from the seed in an order
+  that depends only on the plate and the short cutoff (:func:`self_affine_modes`), so every grid that resolves
+  the short cutoff samples the same continuous surface (:func:`sample_modes`: exact, no aliasing).
+* :func:`spectral_fit` recovers RMS and Hurst exponent from sampled heights (radially averaged spectrum).
+* :func:`read_height_map` and :func:`resample_periodic`: a measured gridded height map (``.npy`` or ``.csv``),
+  taken as one period of the face and interpolated periodically (bilinear) onto the plate grid.
+* :func:`stl_face_height`: a face between its grid nodes as the DEM's STL plates have it (two triangles per
+  cell), to seat a pack on rough faces (:func:`seating_heights`).
+
+Numpy only: ``chain/rock.py`` imports this module in the rock subprocess.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+
+from proppant_wf.physics.interpolation import bilinear
 
 
 @dataclass(frozen=True)
@@ -87,3 +107,241 @@ def roughness(face_x: np.ndarray, face_y: np.ndarray, uz: np.ndarray, points: np
     np.maximum.at(valleys, flat, np.maximum(-h, 0.0))
     rp, rv = float(np.mean(np.abs(peaks))), float(np.mean(np.abs(valleys)))
     return Roughness(rp, rv, 0.5 * (rp + rv), peaks.reshape(by, bx), valleys.reshape(by, bx), mean)
+
+
+# --- rough faces: a seeded, periodic, self-affine height field ---------------------------------------------
+
+#: Grid cells per short-cutoff wavelength a plate grid needs (4: the shortest mode's crests and troughs are
+#: nodes of the STL plate, not cut off by its triangles).
+CELLS_PER_SHORT_CUTOFF = 4
+
+
+@dataclass(frozen=True)
+class SelfAffine:
+    """The spectrum of a self-affine face (SI): ``C(q) = C0`` below ``q_L = 2 pi / long_cutoff`` (roll-off),
+    ``C0 (q / q_L)^(-2 (1 + hurst))`` up to ``q_s = 2 pi / short_cutoff``, 0 above; scaled to ``rms``."""
+
+    rms: float  # m, of the heights over the periodic cell
+    hurst: float  # 0 < H <= 1
+    short_cutoff: float  # m, the shortest wavelength
+    long_cutoff: float  # m, the roll-off wavelength (above the plate's length: a pure power law)
+
+    def spectrum(self, q: np.ndarray) -> np.ndarray:
+        """The 2-D power spectrum's shape at wave numbers ``q`` (rad/m), 1 at the roll-off."""
+        q = np.asarray(q, float)
+        q_long, q_short = 2.0 * math.pi / self.long_cutoff, 2.0 * math.pi / self.short_cutoff
+        shape = (np.maximum(q, q_long) / q_long) ** (-2.0 * (1.0 + self.hurst))
+        return np.where((q > 0.0) & (q <= q_short * (1.0 + 1e-12)), shape, 0.0)
+
+
+def mode_limits(length_x: float, length_y: float, short_cutoff: float) -> tuple[int, int]:
+    """The largest mode numbers ``(mx, my)`` with a wavelength of at least ``short_cutoff`` along x and y."""
+    return int(math.floor(length_x / short_cutoff + 1e-9)), int(math.floor(length_y / short_cutoff + 1e-9))
+
+
+def required_cells(length: float, short_cutoff: float) -> int:
+    """Plate grid cells along a side of ``length`` that resolve ``short_cutoff`` (:data:`CELLS_PER_SHORT_CUTOFF`
+    per wavelength; at least enough to hold every mode without aliasing)."""
+    modes = int(math.floor(length / short_cutoff + 1e-9))
+    return max(2 * modes + 1, int(math.ceil(CELLS_PER_SHORT_CUTOFF * length / short_cutoff - 1e-9)))
+
+
+def self_affine_modes(spec: SelfAffine, length_x: float, length_y: float, seed: int | tuple[int, ...]
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mode numbers ``m`` (Mx,), ``n`` (My,) and the complex coefficients ``d`` (Mx, My) of one seeded face:
+    ``h(x, y) = sum d[a, b] exp(2 pi i (m[a] x / Lx + n[b] y / Ly))``, real (``d`` is Hermitian), mean 0, RMS
+    ``spec.rms`` exactly (Parseval). The random numbers depend only on the seed and the mode box, never on a grid.
+    """
+    mx, my = mode_limits(length_x, length_y, spec.short_cutoff)
+    m, n = np.arange(-mx, mx + 1), np.arange(-my, my + 1)
+    M, N = np.meshgrid(m, n, indexing="ij")
+    q = 2.0 * math.pi * np.hypot(M / length_x, N / length_y)
+    noise = np.random.default_rng(seed).standard_normal((m.size, n.size, 2))
+    c = (noise[..., 0] + 1j * noise[..., 1]) * np.sqrt(spec.spectrum(q))
+    d = 0.5 * (c + np.conj(c[::-1, ::-1]))  # d[-k] = conj(d[k]): a real field
+    power = float(np.sum(np.abs(d) ** 2))
+    if power == 0.0:
+        raise ValueError(f"no Fourier mode between the cutoffs on a {length_x:g} x {length_y:g} m plate")
+    return m, n, d * (spec.rms / math.sqrt(power))
+
+
+def sample_modes(m: np.ndarray, n: np.ndarray, d: np.ndarray, nx: int, ny: int) -> np.ndarray:
+    """Heights ``(nx, ny)`` indexed [x, y] of the face of :func:`self_affine_modes` at ``x_i = i Lx / nx``,
+    ``y_j = j Ly / ny`` (one period, no repeated end); exact when ``nx > 2 max|m|`` and ``ny > 2 max|n|``."""
+    if nx <= 2 * int(np.max(np.abs(m))) or ny <= 2 * int(np.max(np.abs(n))):
+        raise ValueError(f"a {nx} x {ny} grid cannot hold modes up to ({np.max(m)}, {np.max(n)}) without aliasing")
+    grid = np.zeros((nx, ny), complex)
+    grid[np.ix_(np.mod(m, nx), np.mod(n, ny))] = d
+    return np.real(np.fft.ifft2(grid, norm="forward"))
+
+
+def periodic_nodes(heights: np.ndarray) -> np.ndarray:
+    """One period ``(nx, ny)`` of a periodic field as node values ``(nx+1, ny+1)``: the first row and column
+    repeated at the far ends (the PlateFaces and STL plate grids span the cell including both ends)."""
+    rows = np.concatenate([np.asarray(heights, float), np.asarray(heights, float)[:1]], axis=0)
+    return np.concatenate([rows, rows[:, :1]], axis=1)
+
+
+def self_affine_face(spec: SelfAffine, length_x: float, length_y: float, cells: int, seed: int | tuple[int, ...],
+                     ra: float | None = None) -> np.ndarray:
+    """A seeded self-affine face on the plate grid of ``cells`` x ``cells`` cells: node heights
+    ``(cells+1, cells+1)`` indexed [x, y], mean 0, RMS ``spec.rms`` (or, given ``ra``, scaled so that the paper's
+    Ra over 3 x 3 blocks, Eqs. 8-10, of the node heights is ``ra``)."""
+    m, n, d = self_affine_modes(spec, length_x, length_y, seed)
+    nodes = periodic_nodes(sample_modes(m, n, d, cells, cells))
+    if ra is None:
+        return nodes
+    x, y = np.linspace(0.0, length_x, cells + 1), np.linspace(0.0, length_y, cells + 1)
+    unit = roughness(x, y, nodes.T).ra
+    return nodes * (ra / unit)
+
+
+@dataclass(frozen=True)
+class SpectralFit:
+    """RMS height (m) and Hurst exponent fitted to a sampled face; ``slope`` of log C against log q."""
+
+    rms: float
+    hurst: float
+    slope: float
+
+
+def spectral_fit(heights: np.ndarray, length_x: float, length_y: float, short_cutoff: float,
+                 long_cutoff: float) -> SpectralFit:
+    """RMS and Hurst exponent of one period of a face, ``heights`` (nx, ny) indexed [x, y] (no repeated end).
+
+    The Hurst exponent comes from a least-squares line of ``log |d_q|^2`` against ``log q`` over every Fourier
+    mode between the cutoffs' wave numbers (``C ~ q^(-2(1+H))``). Each mode's power of a Gaussian face is the
+    spectrum times an exponential variable, whose logarithm only shifts the line (by Euler's gamma): the slope is
+    unbiased, and each mode weighs the same, so the few long waves do not dominate as they do in a ring average.
+    """
+    h = np.asarray(heights, float)
+    nx, ny = h.shape
+    d = np.fft.fft2(h - h.mean(), norm="forward")
+    qx = 2.0 * math.pi * np.fft.fftfreq(nx, d=length_x / nx)
+    qy = 2.0 * math.pi * np.fft.fftfreq(ny, d=length_y / ny)
+    q = np.hypot(*np.meshgrid(qx, qy, indexing="ij")).ravel()
+    power = (np.abs(d) ** 2).ravel()
+    lo, hi = 2.0 * math.pi / long_cutoff, 2.0 * math.pi / short_cutoff
+    band = (q >= lo * (1 - 1e-9)) & (q <= hi * (1 + 1e-9)) & (power > 0.0)
+    if np.count_nonzero(band) < 8:
+        raise ValueError("too few Fourier modes between the cutoffs to fit a spectrum")
+    slope = float(np.polyfit(np.log(q[band]), np.log(power[band]), 1)[0])
+    return SpectralFit(float(np.sqrt(np.mean((h - h.mean()) ** 2))), -0.5 * slope - 1.0, slope)
+
+
+# --- measured faces ----------------------------------------------------------------------------------------
+
+#: Most samples of a measured height map (a 2048 x 2048 profilometer map).
+MAX_MAP_SAMPLES = 2048 * 2048
+
+
+def read_height_map(path: str | Path) -> np.ndarray:
+    """A gridded height map as stored: a 2-D array, rows along y and columns along x (an image of the face seen
+    from the fracture), in the file's own length unit. ``.npy`` (no pickles) or ``.csv`` (numbers separated by
+    commas, one row per line, ``#`` comments). ValueError (a short reason) for anything else."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".npy":
+        grid = np.load(path, allow_pickle=False)
+    elif suffix == ".csv":
+        grid = np.loadtxt(path, delimiter=",", comments="#", ndmin=2, encoding="utf-8")
+    else:
+        raise ValueError("must be a .npy or .csv height map")
+    if grid.ndim != 2 or min(grid.shape) < 2 or grid.size > MAX_MAP_SAMPLES:
+        raise ValueError(f"must be a 2-D grid of 2 x 2 to {MAX_MAP_SAMPLES:,} heights; got shape {grid.shape}")
+    if not np.issubdtype(grid.dtype, np.number) or np.iscomplexobj(grid):
+        raise ValueError(f"must hold real numbers; got {grid.dtype}")
+    grid = grid.astype(float)
+    if not np.all(np.isfinite(grid)):
+        raise ValueError("holds a NaN or infinite height")
+    return grid
+
+
+def resample_periodic(grid: np.ndarray, map_length_x: float, map_length_y: float, x: np.ndarray,
+                      y: np.ndarray) -> np.ndarray:
+    """Heights of a measured map (rows y, columns x; samples ``map_length / count`` apart, one period of the
+    face) at the nodes ``x`` (nx,), ``y`` (ny,): ``(nx, ny)`` indexed [x, y], bilinear, wrapped around
+    periodically, less their mean (heights from the mean plane)."""
+    g = np.asarray(grid, float)
+    rows, cols = g.shape
+    gx, gy = np.linspace(0.0, map_length_x, cols + 1), np.linspace(0.0, map_length_y, rows + 1)
+    X, Y = np.meshgrid(np.asarray(x, float), np.asarray(y, float), indexing="ij")
+    wrapped = periodic_nodes(g.T).T  # (rows+1, cols+1): the map's nodes with its period closed
+    heights = bilinear(gx, gy, wrapped, X, Y, periodic=True)
+    return heights - _period_mean(heights)
+
+
+def _period_mean(nodes: np.ndarray) -> float:
+    """Mean of a node field over its cell: the trapezoid mean, which for a closed period is the mean of one period
+    (the far row and column repeat the first); of the field as it is otherwise."""
+    h = np.asarray(nodes, float)
+    if h.shape[0] > 1 and h.shape[1] > 1 and np.array_equal(h[-1], h[0]) and np.array_equal(h[:, -1], h[:, 0]):
+        return float(np.mean(h[:-1, :-1]))
+    return float(np.mean(h))
+
+
+# --- a pack on rough faces -------------------------------------------------------------------------------
+
+def stl_face_height(x_nodes: np.ndarray, y_nodes: np.ndarray, heights: np.ndarray, x: np.ndarray,
+                    y: np.ndarray) -> np.ndarray:
+    """The face of node ``heights`` (nx+1, ny+1) [x, y] at points ``x``, ``y`` (wrapped periodically) as the
+    DEM's STL plate has it: per cell the triangles (i, j)-(i+1, j)-(i+1, j+1) and (i, j)-(i+1, j+1)-(i, j+1)
+    (``chain.dem.write_plate_stl``)."""
+    h = np.asarray(heights, float)
+    nx, ny = h.shape[0] - 1, h.shape[1] - 1
+    lx, ly = float(x_nodes[-1] - x_nodes[0]), float(y_nodes[-1] - y_nodes[0])
+    sx = np.mod((np.asarray(x, float) - x_nodes[0]) / lx, 1.0) * nx
+    sy = np.mod((np.asarray(y, float) - y_nodes[0]) / ly, 1.0) * ny
+    i, j = np.minimum(sx.astype(np.int64), nx - 1), np.minimum(sy.astype(np.int64), ny - 1)
+    s, t = sx - i, sy - j
+    a, b, c, d = h[i, j], h[i + 1, j], h[i + 1, j + 1], h[i, j + 1]
+    return np.where(s >= t, a + s * (b - a) + t * (c - b), a + s * (c - d) + t * (d - a))
+
+
+def seating_heights(x_nodes: np.ndarray, y_nodes: np.ndarray, bottom: np.ndarray, top: np.ndarray,
+                    centers: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where grains meet rough faces: per grain the centre height ``touch`` (N,) at which it rests on the bottom
+    face, and the height ``reach`` (N,) above its centre that the top face's plane must have for the grain to
+    clear the top face.
+
+    Each grain's footprint is sampled on a lattice finer than the face grid (:func:`stl_face_height`); a sphere
+    clears a face point ``h`` at distance ``r`` when ``z - sqrt(R^2 - r^2) >= h`` (bottom) and
+    ``z + sqrt(R^2 - r^2) <= Z + h`` (top plane ``Z``).
+    """
+    step = 0.25 * min(float(np.min(np.diff(x_nodes))), float(np.min(np.diff(y_nodes))), float(np.min(radii)))
+    centers, radii = np.asarray(centers, float), np.asarray(radii, float)
+    touch, reach = np.empty(radii.size), np.empty(radii.size)
+    for g, ((cx, cy, _), r) in enumerate(zip(centers, radii, strict=True)):
+        k = np.arange(-np.ceil(r / step), np.ceil(r / step) + 1) * step
+        DX, DY = np.meshgrid(k, k, indexing="ij")
+        inside = DX**2 + DY**2 <= r * r
+        dx, dy = DX[inside], DY[inside]
+        cap = np.sqrt(np.maximum(r * r - dx**2 - dy**2, 0.0))
+        touch[g] = np.max(stl_face_height(x_nodes, y_nodes, bottom, cx + dx, cy + dy) + cap)
+        reach[g] = np.max(cap - stl_face_height(x_nodes, y_nodes, top, cx + dx, cy + dy))
+    return touch, reach
+
+
+def lift_apart(centers: np.ndarray, radii: np.ndarray, length_x: float, length_y: float,
+               rounds: int = 100) -> np.ndarray:
+    """Centre heights (N,) with every overlap of two grains removed by lifting the higher one straight up until
+    the two just touch (x, y periodic); heights only grow, so grains resting on a face stay clear of it. A
+    monolayer set down grain by grain on a rough face needs this where a small grain sits beside a large one."""
+    xyz = np.asarray(centers, float)
+    z, r = xyz[:, 2].copy(), np.asarray(radii, float)
+    box = np.array([length_x, length_y])
+    d = xyz[:, None, :2] - xyz[None, :, :2]
+    d -= box * np.round(d / box)
+    planar = np.sum(d**2, axis=-1)
+    contact = (r[:, None] + r[None, :]) ** 2
+    np.fill_diagonal(contact, 0.0)
+    for _ in range(rounds):
+        gap = planar + (z[:, None] - z[None, :]) ** 2 - contact
+        i, j = np.nonzero(np.triu(gap < -1e-12 * contact, 1))
+        if not i.size:
+            return z
+        upper = np.where(z[i] >= z[j], i, j)
+        lower = np.where(upper == i, j, i)
+        need = z[lower] + np.sqrt(np.maximum(contact[i, j] - planar[i, j], 0.0))
+        np.maximum.at(z, upper, need)
+    return z

@@ -71,6 +71,17 @@ COLUMNS: dict[str, tuple[str, str | None, str | None]] = {
     "anisotropy": ("anisotropy", None, None),
     # fines (mechanisms.fines): the same pack re-solved with the fines cleared, the fines' share of the loss
     "conductivity_without_fines_mD_ft": ("conductivity_without_fines", "mD*ft", "conductivity"),
+    # time at the closure pressure (creep with hold:, one row per time; 0 without)
+    "hold_time_h": ("hold_time", "h", "time"),
+    # the faces before any load (surface:, roughness; 0 for smooth faces), beside the deformed Rp/Rv/Ra above
+    "initial_Rp_top_mm": ("initial_rp_top", "mm", "length"),
+    "initial_Rv_top_mm": ("initial_rv_top", "mm", "length"),
+    "initial_Ra_top_mm": ("initial_ra_top", "mm", "length"),
+    "initial_Rp_bottom_mm": ("initial_rp_bottom", "mm", "length"),
+    "initial_Rv_bottom_mm": ("initial_rv_bottom", "mm", "length"),
+    "initial_Ra_bottom_mm": ("initial_ra_bottom", "mm", "length"),
+    # plastic plates (mechanisms.plasticity): rock yielded so far, both plates; 0 elastic plates, NaN rigid ones
+    "plastic_volume_m3": ("plastic_volume", None, None),
 }
 CSV_COLUMNS = tuple(COLUMNS)
 

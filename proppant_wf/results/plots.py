@@ -119,19 +119,23 @@ def plot_faces(folder: Path, result: RunResult) -> None:
 
 
 def _faces_figure(data: dict[str, np.ndarray]) -> Any:
-    """The 2 x 2 maps of one step (rows: plates; columns: von Mises in MPa, u_z in um), contacts as circles
-    sized by their normal force; lengths in mm."""
+    """The 2 x 2 maps of one step (rows: plates; columns: von Mises in MPa, u_z in um; plastic plates: a third,
+    the equivalent plastic strain, the plastic zones), contacts as circles sized by their normal force; lengths
+    in mm."""
     plt = _pyplot()
     mm = units.UNITS["length"]["mm"]
     fx, fy = data["face_x"] / mm, data["face_y"] / mm
-    fig, axes = plt.subplots(2, 2, figsize=(9.5, 8.2))
+    plastic = "top_plastic_strain" in data
+    fig, axes = plt.subplots(2, 3 if plastic else 2, figsize=(14.0 if plastic else 9.5, 8.2))
     for row, plate in enumerate(coupling_stage.PLATES):
         xy, force = data[f"{plate}_contact_xy"] / mm, -data[f"{plate}_contact_force"][:, 2]
         size = 4.0 + 60.0 * force / max(float(force.max()) if force.size else 1.0, 1e-30)
-        for col, (field, label, cmap) in enumerate((
-                (units.convert(data[f"{plate}_von_mises"], "MPa", "pressure"), "von Mises stress (MPa)", "inferno"),
+        maps = [(units.convert(data[f"{plate}_von_mises"], "MPa", "pressure"), "von Mises stress (MPa)", "inferno"),
                 (units.convert(data[f"{plate}_face_u"][:, :, 2], "um", "length"), "u_z (um, into the plate < 0)",
-                 "viridis"))):
+                 "viridis")]
+        if plastic:
+            maps.append((data[f"{plate}_plastic_strain"], "equivalent plastic strain", "magma"))
+        for col, (field, label, cmap) in enumerate(maps):
             ax = axes[row, col]
             mesh = ax.pcolormesh(fx, fy, field, shading="gouraud", cmap=cmap)
             ax.scatter(xy[:, 0], xy[:, 1], s=size, facecolors="none", edgecolors="white", linewidths=0.6)

@@ -21,8 +21,8 @@ import numpy as np
 
 from proppant_wf.case import Case
 from proppant_wf.chain import coupling as coupling_stage
-from proppant_wf.physics import fracture
-from proppant_wf.workflow.workspace import StageRecord
+from proppant_wf.physics import fracture, surfaces
+from proppant_wf.workflow.workspace import StageRecord, Workspace
 
 
 class RunResult(Protocol):
@@ -30,6 +30,7 @@ class RunResult(Protocol):
     shape, so that the record can offer its own ``summary`` without an import circle)."""
 
     case: Case
+    workspace: Workspace
     pack: StageRecord
     seating: StageRecord
     steps: list[StageRecord]
@@ -49,7 +50,13 @@ SI_UNITS = {"closure_pressure": "Pa", "aperture": "m", "initial_aperture": "m", 
             "rv_bottom": "m", "ra_bottom": "m", "max_von_mises_top": "Pa", "max_von_mises_bottom": "Pa",
             "coupling_residual": "m", "rock_seconds": "s", "kx": "m2", "ky": "m2", "permeability": "m2",
             "conductivity": "m3",
-            "conductivity_without_fines": "m3"}
+            "conductivity_without_fines": "m3", "hold_time": "s",
+            "plastic_volume": "m3"}
+
+#: The run directory's file of the faces before any load (workflow/pipeline.py writes it; flat: zeros).
+INITIAL_FACES_OUTPUT = "initial_faces.npz"
+INITIAL_ROUGHNESS = tuple(f"initial_{key}_{plate}" for plate in coupling_stage.PLATES for key in ("rp", "rv", "ra"))
+SI_UNITS |= dict.fromkeys(INITIAL_ROUGHNESS, "m")
 
 
 @dataclass(frozen=True)
@@ -96,6 +103,15 @@ class RunSummary:
     fragment_volume_fraction: np.ndarray  # 1, of the grain volume in fragments (crushing keeps the volume)
     anisotropy: np.ndarray  # 1, kx / ky when flow.directions asks for both; NaN with one direction
     conductivity_without_fines: np.ndarray  # m^3, the same grains and faces with the fines cleared; NaN: no fines
+    hold_time: np.ndarray  # s at this closure pressure (creep with ``hold:``: one entry per time; else 0)
+    # Rp, Rv, Ra (paper Eqs. 8-10, 3 x 3 blocks) of the faces before any load (surface:, roughness), per run
+    initial_rp_top: np.ndarray  # m
+    initial_rv_top: np.ndarray  # m
+    initial_ra_top: np.ndarray  # m
+    initial_rp_bottom: np.ndarray  # m
+    initial_rv_bottom: np.ndarray  # m
+    initial_ra_bottom: np.ndarray  # m
+    plastic_volume: np.ndarray  # m^3, rock of both plates yielded so far (mechanisms.plasticity); 0 elastic, NaN rigid
 
     def __len__(self) -> int:
         return int(np.asarray(self.closure_pressure).size)
@@ -142,18 +158,35 @@ class RunSummary:
 
 
 _BLANK: dict[str, object] = {"quasi_static": False, "coupling_converged": False, "top_plate_contacts": 0,
-                             "dem_steps": 0, "coupling_iterations": 0, "grains": 0, "crushed_grains": 0}
+                             "dem_steps": 0, "coupling_iterations": 0, "grains": 0, "crushed_grains": 0,
+                             "hold_time": 0.0}
 
 
 def summarize(result: RunResult) -> RunSummary:
     """The SI summary of a finished run, from its stage records (``dem.npz``, ``coupling.npz``, the stages'
     info)."""
     initial, initial_t = _widths(result.seating)
-    steps = [_dem_step(result, n, initial, initial_t) | _rock_step(result, record) | _flow_step(result, n)
+    faces = initial_roughness(result.workspace.root / INITIAL_FACES_OUTPUT)
+    steps = [_dem_step(result, n, initial, initial_t) | _rock_step(result, record) | _flow_step(result, n) | faces
              for n, record in enumerate(result.steps)]
     columns = {f.name: np.array([step[f.name] for step in steps])
                for f in dataclasses.fields(RunSummary) if f.name not in RUN_FIELDS}
     return RunSummary(case_name=result.case.name, coupled=result.coupled, has_flow=bool(result.flow), **columns)
+
+
+def initial_roughness(path: Path) -> dict[str, float]:
+    """Rp, Rv, Ra of the initial faces (``initial_faces.npz``; NaN without the file: a run of before). Heights
+    from each face's mean plane, positive into the fracture: the bottom face's as they are, the top face's
+    mirrored (its plate frame, as the deformed faces' columns have it)."""
+    if not path.exists():
+        return dict.fromkeys(INITIAL_ROUGHNESS, NAN)
+    with np.load(path) as f:
+        x, y, faces = f["x"], f["y"], {"bottom": f["bottom"], "top": -f["top"]}
+    out: dict[str, float] = {}
+    for plate in coupling_stage.PLATES:
+        rough = surfaces.roughness(x, y, np.asarray(faces[plate]).T)
+        out |= {f"initial_rp_{plate}": rough.rp, f"initial_rv_{plate}": rough.rv, f"initial_ra_{plate}": rough.ra}
+    return out
 
 
 def _widths(record: StageRecord) -> tuple[float, float]:
@@ -183,10 +216,12 @@ def _dem_step(result: RunResult, n: int, initial: float, initial_t: float) -> di
             # the pack's grains have the ids 1..N; a fragment gets an id above them
             "fragment_volume_fraction": float(np.sum(d["radius"][d["grain_id"] > result.pack.info["grains"]] ** 3)
                                               / np.sum(d["radius"] ** 3)),
+            "hold_time": float(record.info.get("hold_time", 0.0)),
         }
     rigid = None
-    if result.reference:
-        rigid = float(result.reference[0].info["width"]) - float(result.reference[n + 1].info["width"])
+    if result.reference:  # the same closure pressure between rigid plates (a held step names its pressure)
+        at = int(record.info.get("pressure_index", n + 1))
+        rigid = float(result.reference[0].info["width"]) - float(result.reference[at].info["width"])
     depth = fracture.embedment_depth(initial, width, rigid)
     return out | {
         "transducer_width": transducer,
@@ -204,13 +239,15 @@ def _rock_step(result: RunResult, record: StageRecord) -> dict[str, Any]:
         out: dict[str, Any] = {f"{key}_{plate}": NAN for plate in coupling_stage.PLATES
                                for key in ("rp", "rv", "ra", "max_von_mises")}
         return out | {"coupling_iterations": 0, "coupling_converged": False, "coupling_residual": NAN,
-                      "rock_seconds": 0.0}
-    out = {}
+                      "rock_seconds": 0.0, "plastic_volume": NAN}
+    out = {"plastic_volume": 0.0}
     with np.load(record.path(coupling_stage.ROCK_OUTPUT)) as c:
         for plate in coupling_stage.PLATES:
             for key in ("rp", "rv", "ra"):
                 out[f"{key}_{plate}"] = float(c[f"{plate}_{key}"])
             out[f"max_von_mises_{plate}"] = float(np.max(c[f"{plate}_von_mises"]))
+            if f"{plate}_plastic_volume" in c.files:
+                out["plastic_volume"] += float(c[f"{plate}_plastic_volume"])
     info = record.info
     return out | {"coupling_iterations": int(info["coupling_iterations"]),
                   "coupling_converged": bool(info["coupling_converged"]),

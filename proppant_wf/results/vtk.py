@@ -57,8 +57,9 @@ class Frame:
 
 
 def pressure_tag(record: StageRecord) -> str:
-    """``p1`` of ``dem-p1`` and of its cascade rounds (``dem-p1-round2``); ``seating``."""
-    return record.name.removeprefix("dem-").split("-")[0]
+    """``p1`` of ``dem-p1`` and of its cascade rounds (``dem-p1-round2``); ``p1-t2`` of a hold time's step
+    (``dem-p1-t2``, ``dem-p1-t2-round1``); ``seating``."""
+    return "-".join(part for part in record.name.removeprefix("dem-").split("-") if not part.startswith("round"))
 
 
 def write_vtk(folder: Path, result: RunResult) -> list[Frame]:

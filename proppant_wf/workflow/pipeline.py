@@ -23,6 +23,9 @@ from proppant_wf.chain import coupling, dem, grains
 from proppant_wf.chain import pack as packing
 from proppant_wf.chain.flow import stage as permeability
 from proppant_wf.mechanisms import hooks
+from proppant_wf.physics import surfaces
+from proppant_wf.results.summary import INITIAL_FACES_OUTPUT
+from proppant_wf.results.vtk import pressure_tag
 from proppant_wf.workflow.record import RunResult
 from proppant_wf.workflow.workspace import StageRecord, Workspace, atomic_save_npz, atomic_write_text, data_hash
 
@@ -116,16 +119,18 @@ def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.P
     )
     progress.done("pack", pack_record, f"{pack_record.info['grains']} grains")
     pack = load_pack(pack_record)
+    save_initial_faces(ws.root / INITIAL_FACES_OUTPUT, case, faces)
+    dem_pack = seated_pack(pack, faces)
 
     pressures = [("seating", case.dem.seating_pressure)] + [
         (f"p{i + 1}", p) for i, p in enumerate(case.closure_pressures)
     ]
     chain = ChainSteps(ws, pack_record, progress, plan, faces)
-    records = _closure_steps(chain, case, pack, pressures, case.coupling.enabled, "")
+    records = _closure_steps(chain, case, dem_pack, pressures, case.coupling.enabled, "")
     reference: list[StageRecord] = []
     if needs_rigid_reference(case, pack):
         steel = dataclasses.replace(case, rock=materials.ROCKS["steel"])
-        reference = _closure_steps(chain, steel, pack, pressures, False, "reference-")
+        reference = _closure_steps(chain, steel, dem_pack, pressures, False, "reference-")
 
     flow_records = _flow_steps(chain, case, records[1:])
     atomic_write_text(ws.root / MECHANISMS_OUTPUT, json.dumps(plan.record(), indent=1) + "\n")
@@ -167,13 +172,14 @@ class ChainSteps:
 
 
 def plate_faces(case: Case, plan: mech_mod.ChainPlan) -> hooks.PlateFaces | None:
-    """The contact faces the mechanisms' ``plate_faces`` hooks make on the DEM plate grid (None: flat)."""
+    """The contact faces on the DEM plate grid: the case's ``surface:`` (:func:`surface_faces`), then the
+    mechanisms' ``plate_faces`` hooks in order (None: smooth and no hook, the flat plates of before)."""
     acting = plan.at(hooks.PLATE_FACES)
-    if not acting:
+    if not acting and case.surface.type == "smooth":
         return None
     n = case.dem.plate_cells + 1
     x, y = np.linspace(0.0, case.plates.length_x, n), np.linspace(0.0, case.plates.length_y, n)
-    faces = hooks.PlateFaces(x, y, np.zeros((n, n)), np.zeros((n, n)))
+    faces = hooks.PlateFaces(x, y, *surface_faces(case))
     for mech, params in acting:
         faces = mech.plate_faces(faces, params)
         for name in ("bottom", "top"):
@@ -182,6 +188,62 @@ def plate_faces(case: Case, plan: mech_mod.ChainPlan) -> hooks.PlateFaces | None
                 raise CaseError(f"mechanisms.{mech.name}: plate_faces returned a {name} face of shape {shape}; "
                                 f"the DEM plate grid is {n} x {n} finite heights (dem.plate_cells + 1)")
     return faces
+
+
+def surface_faces(case: Case) -> tuple[np.ndarray, np.ndarray]:
+    """Bottom and top heights (m, along +z) of the case's ``surface:`` on the plate grid's nodes, (n, n) [x, y]:
+    zeros when smooth; seeded self-affine faces (the top one from the seed sequence [seed, 1] when independent);
+    or the measured maps (the top one the bottom one when there is no ``top_file``). Matched: top = bottom."""
+    s, lx, ly, cells = case.surface, case.plates.length_x, case.plates.length_y, case.dem.plate_cells
+    if s.type == "smooth":
+        return np.zeros((cells + 1, cells + 1)), np.zeros((cells + 1, cells + 1))
+    if s.type == "self_affine":
+        spec = surfaces.SelfAffine(s.rms or 1e-6, s.hurst, s.short_cutoff, s.long_cutoff)  # ra: rescaled
+        bottom = surfaces.self_affine_face(spec, lx, ly, cells, s.seed, ra=s.ra)
+        top = bottom if s.faces == "matched" else surfaces.self_affine_face(spec, lx, ly, cells, (s.seed, 1), ra=s.ra)
+        return bottom, top.copy()
+    x, y = np.linspace(0.0, lx, cells + 1), np.linspace(0.0, ly, cells + 1)
+
+    def measured(path: str) -> np.ndarray:
+        grid = surfaces.read_height_map(path) * s.unit
+        rows, cols = grid.shape
+        span = (lx, ly) if s.spacing is None else (cols * s.spacing, rows * s.spacing)
+        return surfaces.resample_periodic(grid, *span, x, y)
+
+    bottom = measured(str(s.file))
+    return bottom, (bottom.copy() if s.top_file is None else measured(s.top_file))
+
+
+def seated_pack(pack: packing.Pack, faces: hooks.PlateFaces | None) -> packing.Pack:
+    """The pack (built on flat faces) on the rough faces (``physics.surfaces.seating_heights``): a monolayer's
+    grains each resting on the bottom face (then lifted apart where a small grain's new height overlaps a large
+    neighbour), a multilayer lifted rigidly until it clears the bottom face (no new overlaps); the top plate's
+    start above the top face. The pack itself on flat faces."""
+    if faces is None:
+        return pack
+    touch, reach = surfaces.seating_heights(faces.x, faces.y, faces.bottom, faces.top, pack.centers, pack.radii)
+    z = pack.centers[:, 2]
+    if is_monolayer(pack):
+        z = surfaces.lift_apart(np.column_stack([pack.centers[:, :2], touch]), pack.radii, pack.length_x,
+                                pack.length_y)
+    else:
+        z = z + max(0.0, float(np.max(touch - z)))
+    centers = np.column_stack([pack.centers[:, :2], z])
+    return dataclasses.replace(pack, centers=centers, top=float(np.max(z + reach)))
+
+
+def save_initial_faces(path: Path, case: Case, faces: hooks.PlateFaces | None) -> None:
+    """The faces before any load (flat: zeros on the plate grid), for their Rp/Rv/Ra in the results."""
+    if faces is None:
+        n = case.dem.plate_cells + 1
+        x, y = np.linspace(0.0, case.plates.length_x, n), np.linspace(0.0, case.plates.length_y, n)
+        faces = hooks.PlateFaces(x, y, np.zeros((n, n)), np.zeros((n, n)))
+    arrays = {"x": faces.x, "y": faces.y, "bottom": faces.bottom, "top": faces.top}
+    if path.exists():  # an unchanged rerun leaves the run folder as it was
+        with np.load(path) as old:
+            if set(old.files) == set(arrays) and all(np.array_equal(old[k], v) for k, v in arrays.items()):
+                return
+    atomic_save_npz(path, **arrays)
 
 
 def _dem_key(chain: ChainSteps) -> dict[str, Any]:
@@ -201,28 +263,66 @@ def _closure_steps(chain: ChainSteps, case: Case, pack: packing.Pack, pressures:
                    coupled: bool, prefix: str) -> list[StageRecord]:
     """One stage per closure pressure, each starting from the state of the one before. After each hold the
     mechanisms' ``between_increments`` hooks see the grains; while they change them (crushing) the DEM holds
-    again at the same pressure with the edited grains (a cascade of rounds, each a stage of its own)."""
+    again at the same pressure with the edited grains (a cascade of rounds, each a stage of its own). With a
+    mechanism on time at pressure (creep) and the case's ``hold:``, each pressure is held again at every time
+    (``dem-<p>-t<k>``), each step with the materials of its load history (``hold_material``)."""
     records: list[StageRecord] = []
     previous: StageRecord | None = None
+    holds = _hold_times(chain, case, prefix)
     for index, (tag, pressure) in enumerate(pressures):
-        record = _dem_stage(chain, case, pack, DemStep(prefix, tag, pressure, index, len(pressures)), previous,
-                            coupled)
-        tally = {"grains_created": 0, "grains_deleted": 0, "grains_changed": 0}
-        for round_ in range(1, MAX_CASCADE_ROUNDS + 1):
-            pack, edits = _between_increments(chain, case, pack, record)
-            if edits is None:
-                break
-            tally = {"grains_created": tally["grains_created"] + len(edits.created),
-                     "grains_deleted": tally["grains_deleted"] + len(edits.deleted),
-                     "grains_changed": tally["grains_changed"] + len(edits.changed)}
-            step = DemStep(prefix, tag, pressure, index, len(pressures), round_, edits, tally)
-            record = _dem_stage(chain, case, pack, step, record, coupled)
-        else:
-            chain.progress.note(f"{tag}: the grains still changed after {MAX_CASCADE_ROUNDS} rounds at "
-                                f"{format_quantity(pressure, 'MPa', 'pressure')}; going on with the last hold")
-        records.append(record)
-        previous = record
+        for k, held in enumerate(holds if index else (0.0,)):
+            step = DemStep(prefix, tag, pressure, index, len(pressures), hold_index=k, hold_time=held,
+                           hold=len(holds) > 1)
+            step_case = _held_case(chain, case, pressures, step, holds[-1])
+            record, pack = _hold_step(chain, step_case, pack, step, previous, coupled)
+            records.append(record)
+            previous = record
     return records
+
+
+def _hold_step(chain: ChainSteps, case: Case, pack: packing.Pack, step: DemStep, previous: StageRecord | None,
+               coupled: bool) -> tuple[StageRecord, packing.Pack]:
+    """One DEM hold at a closure pressure and time, then the cascade of rounds while the mechanisms'
+    ``between_increments`` hooks change the grains; the last round's record and the pack after it."""
+    record = _dem_stage(chain, case, pack, step, previous, coupled)
+    tally = {"grains_created": 0, "grains_deleted": 0, "grains_changed": 0}
+    for round_ in range(1, MAX_CASCADE_ROUNDS + 1):
+        pack, edits = _between_increments(chain, case, pack, record)
+        if edits is None:
+            break
+        tally = {"grains_created": tally["grains_created"] + len(edits.created),
+                 "grains_deleted": tally["grains_deleted"] + len(edits.deleted),
+                 "grains_changed": tally["grains_changed"] + len(edits.changed)}
+        record = _dem_stage(chain, case, pack, dataclasses.replace(step, round_=round_, edits=edits, tally=tally),
+                            record, coupled)
+    else:
+        chain.progress.note(f"{step.tag}: the grains still changed after {MAX_CASCADE_ROUNDS} rounds at "
+                            f"{format_quantity(step.pressure, 'MPa', 'pressure')}; going on with the last hold")
+    return record, pack
+
+
+def _hold_times(chain: ChainSteps, case: Case, prefix: str) -> tuple[float, ...]:
+    """The times (s) of the DEM holds at each closure pressure: the loading (0) and, where a mechanism acts on
+    time at pressure (``hold_material``: creep), the case's ``hold:`` times; the rigid reference has none."""
+    if prefix or not case.hold or not chain.plan.at(hooks.HOLD):
+        return (0.0,)
+    return (0.0, *case.hold)
+
+
+def _held_case(chain: ChainSteps, case: Case, pressures: list[tuple[str, float]], step: DemStep,
+               full_hold: float) -> Case:
+    """The case of one DEM step with the materials of its time at pressure (``hold_material`` hooks): every
+    closure pressure before was held ``full_hold`` (the last ``hold:`` time), the seating not at all."""
+    if not step.hold:
+        return case
+    index = step.index
+    starts = [0.0] + [max(i - 1, 0) * full_hold for i in range(1, index + 1)]
+    history = hooks.LoadHistory(tuple(p for _, p in pressures[: index + 1]), tuple(starts),
+                                starts[-1] + step.hold_time, step.hold_time)
+    props = mech_mod.material_props(case)
+    for mech, params in chain.plan.at(hooks.HOLD):
+        props = mech.hold_material(props, params, history)
+    return mech_mod.case_with_material(case, props)
 
 
 @dataclass(frozen=True)
@@ -237,17 +337,28 @@ class DemStep:
     round_: int = 0
     edits: grains.GrainEdits | None = None
     tally: dict[str, int] | None = None  # grain edits at this pressure so far (rounds 1, 2, ...)
+    hold_index: int = 0  # 0: the loading; k: the k-th time of the case's ``hold:``
+    hold_time: float = 0.0  # s at this closure pressure
+    hold: bool = False  # the run holds each pressure in time (creep with ``hold:``)
 
     @property
     def name(self) -> str:
-        return f"{self.prefix}dem-{self.tag}" + (f"-round{self.round_}" if self.round_ else "")
+        return (f"{self.prefix}dem-{self.tag}" + (f"-t{self.hold_index}" if self.hold_index else "")
+                + (f"-round{self.round_}" if self.round_ else ""))
+
+    @property
+    def lig_tag(self) -> str:
+        """The LIGGGHTS fix-id tag, new for every step restarted from another (fresh mesh fixes)."""
+        return (self.tag + (f"t{self.hold_index}" if self.hold_index else "")
+                + (f"r{self.round_}" if self.round_ else ""))
 
     @property
     def label(self) -> str:
         mpa, psi = (format_quantity(self.pressure, unit, "pressure") for unit in ("MPa", "psi"))
         where = f"{mpa} ({psi})"
         again = f", round {self.round_} after grain edits" if self.round_ else ""
-        return f"{self.prefix.replace('-', ' ')}dem {self.index}/{self.count - 1} {where}{again}"
+        held = f", {format_quantity(self.hold_time, 'h', 'time')} at pressure" if self.hold_index else ""
+        return f"{self.prefix.replace('-', ' ')}dem {self.index}/{self.count - 1} {where}{held}{again}"
 
 
 def _dem_stage(chain: ChainSteps, case: Case, pack: packing.Pack, step: DemStep, previous: StageRecord | None,
@@ -260,9 +371,14 @@ def _dem_stage(chain: ChainSteps, case: Case, pack: packing.Pack, step: DemStep,
     text, extra = None, {}
     if step.edits is not None:
         inputs |= {"grain_edits": step.edits.key(), "round": step.round_}
-        text = grains.edits_deck(step.edits, case.proppant.density * case.dem.density_scale)
+        text = grains.edits_deck(step.edits, case.proppant.density * case.dem.density_scale, dem.size_classes(case))
         extra = dict(step.tally or {}) | {"round": step.round_}
-    lig_tag = step.tag + (f"r{step.round_}" if step.round_ else "")  # LIGGGHTS needs new fix ids after a restart
+    if step.hold_index:
+        inputs["hold_time"] = step.hold_time
+    if step.hold:  # what the summary and the flow stages read of a held step
+        extra |= {"hold_time": step.hold_time, "pressure_index": step.index,
+                  "rock_youngs_modulus": case.rock.youngs_modulus}
+    lig_tag = step.lig_tag  # LIGGGHTS needs new fix ids after a restart
     upstream = previous or chain.pack_record
     if coupled:
         inner = coupling.inner_workspace(ws)
@@ -316,22 +432,17 @@ def _flow_steps(chain: ChainSteps, case: Case, steps: list[StageRecord]) -> list
         inputs["mechanisms"] = acting
     hooked = permeability.FlowHooks(chain.plan.at(hooks.PORE_SPACE), chain.plan.at(hooks.PERMEABILITY), chain.faces,
                                     int(chain.pack_record.info["grains"]), progress.live)
-    upstream_kernel: list[StageRecord] = []
-    kernel_npz: Path | None = None
-    if case.coupling.enabled:
-        kernel = coupling.kernel_record(coupling.inner_workspace(ws), case)
-        upstream_kernel, kernel_npz = [kernel], kernel.path(coupling.KERNEL_OUTPUT)
     records: list[StageRecord] = []
     for step in steps:
-        tag = step.name.removeprefix("dem-").split("-")[0]  # the pressure's tag (cascade rounds: "-roundN")
+        tag = pressure_tag(step)  # the pressure's (and hold time's) tag: "p1", "p1-t2"
         label = f"flow {tag} ({'+'.join(flow.backends)}, {flow.voxel * 1e3:g} mm voxels)"
         progress.start(label)
         previous = records[-1].directory if records else None
-        faces = None if kernel_npz is None else (step.path(coupling.ROCK_OUTPUT), kernel_npz)
+        held, upstream_kernel, faces = _step_rock(ws, case, step)
         record = ws.stage(
             f"flow-{tag}", inputs=inputs, upstream=[step, *upstream_kernel],
-            run=lambda d, st=step, prev=previous, f=faces: permeability.run_flow(d, case, st.path("dem.npz"), f,
-                                                                                 prev, hooked),
+            run=lambda d, st=step, prev=previous, f=faces, c=held: permeability.run_flow(d, c, st.path("dem.npz"), f,
+                                                                                         prev, hooked),
             outputs=[permeability.OUTPUT, "mask.npy"],
         )
         info = record.info
@@ -339,6 +450,17 @@ def _flow_steps(chain: ChainSteps, case: Case, steps: list[StageRecord]) -> list
                       f"k {info['k'] * 1e12:.4g} um2, conductivity {info['conductivity_mD_ft']:.4g} mD*ft")
         records.append(record)
     return records
+
+
+def _step_rock(ws: Workspace, case: Case, step: StageRecord) -> tuple[Case, list[StageRecord], Any]:
+    """The case at the rock modulus a DEM step ran with (a held step's creep modulus), and for a coupled step the
+    FE plates' kernel at it (the flow stage's upstream) and the faces the flow reads (rigid plates: ``[], None``)."""
+    youngs = float(step.info.get("rock_youngs_modulus", case.rock.youngs_modulus))
+    held = case if youngs == case.rock.youngs_modulus else coupling.with_rock(case, youngs)
+    if not case.coupling.enabled:
+        return held, [], None
+    kernel = coupling.kernel_record(coupling.inner_workspace(ws), held)
+    return held, [kernel], (step.path(coupling.ROCK_OUTPUT), kernel.path(coupling.KERNEL_OUTPUT))
 
 
 def _detail(record: StageRecord, coupled: bool) -> str:

@@ -223,6 +223,7 @@ def run_flow(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | Non
         warm = (previous / backend).resolve() if previous is not None else None
         out["backends"][backend] = _solve(directory / backend, backend, mask, pores.fraction, voxel, flow,
                                             warm, hooked)
+    check_resolved(out["backends"], mask.shape[2], voxel)
     ks = [b["k"] for b in out["backends"].values()]
     out["k"] = float(np.mean(ks))
     _hooked_permeability(out, hooked.permeability)
@@ -233,6 +234,16 @@ def run_flow(directory: Path, case: Case, dem_npz: Path, faces: FaceSource | Non
         out["without_fines"] = _without_fines(directory, clean, flow, hooked, height)
     atomic_write_text(directory / OUTPUT, json.dumps(out, indent=1))
     return out
+
+
+def check_resolved(backends: dict[str, dict[str, Any]], layers: int, voxel: float) -> None:
+    """Refuse a permeability that is not positive: the pore space was not resolved (a gap a few voxels across can
+    give a negative lattice-Boltzmann k), which must not pass as a conductivity."""
+    bad = {name: r["k"] for name, r in backends.items() if not (np.isfinite(r["k"]) and r["k"] > 0.0)}
+    if bad:
+        name, k = next(iter(bad.items()))
+        raise FlowError(f"flow.voxel: {name} gave k = {k:.3g} m^2 on a pore space {layers} voxels high at "
+                        f"{voxel * 1e3:.3g} mm voxels: not resolved; use a smaller flow.voxel")
 
 
 def _conductivities(conductivity: float) -> dict[str, float]:

@@ -28,7 +28,7 @@ import numpy as np
 
 from proppant_wf.case import Case
 from proppant_wf.chain.coupling import PLATES, Kernel
-from proppant_wf.physics import hertz
+from proppant_wf.physics import contact, hertz
 from proppant_wf.physics.interpolation import bilinear
 
 __all__ = ["SWAP_CELLS", "FaceHeights", "crater_profile", "deformed_faces"]
@@ -70,8 +70,8 @@ def _local_face(coupling: dict[str, np.ndarray], plate: str, kernel: Kernel, cas
     X, Y = np.meshgrid(x, y, indexing="ij")
     u = bilinear(face_x, face_y, face_u[:, :, 2], X, Y)
     xy = coupling[f"{plate}_contact_xy"]
-    if not len(xy):
-        return u
+    if not len(xy) or not contact.wall_contact_indents_plate(case.dem.contact_model):
+        return u  # paper_linear: rigid-wall springs; the FE field with each contact's own dimple is the face
     grain, rock = case.proppant, case.rock
     e_star = hertz.effective_modulus(grain.youngs_modulus, grain.poisson_ratio, rock.youngs_modulus,
                                      rock.poisson_ratio)
