@@ -260,6 +260,7 @@ def _without_fines(directory: Path, clean: PoreSpace, flow: Flow, hooked: FlowHo
     backend = flow.backends[0]
     sub = directory / f"{backend}-without-fines"
     result = _solve(sub, backend, clean.mask, None, clean.voxel, flow, directory / backend, hooked)
+    check_resolved({backend: result}, clean.mask.shape[2], clean.voxel)
     out: dict[str, Any] = {"backend": backend, "backends": {backend: result}, "k": result["k"],
                            "porosity": voxelize.porosity(clean.mask), "aperture": clean.aperture,
                            "flow_height": height}
