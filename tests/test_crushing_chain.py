@@ -93,3 +93,21 @@ def test_fines_from_crushing_clog_the_pores_and_leave_the_width(tmp_path):
     assert with_fines["without_fines"]["k"] == pytest.approx(without["k"], rel=3e-3)
     row = results.rows(fines)[0]
     assert row["conductivity_without_fines_mD_ft"] > row["conductivity_mD_ft"]
+
+
+def test_grains_pressed_through_the_plates_are_counted_and_a_large_loss_ends_the_run(tmp_path):
+    """LIGGGHTS drops a grain whose centre crossed a plate (thermo_modify lost ignore): the step counts it; a
+    loss beyond dem.LOST_LIMIT of the grain volume stops the run with one line naming the log."""
+    from proppant_wf.chain import dem
+    from proppant_wf.errors import DemError
+
+    (tmp_path / "liggghts.out").write_text("Step Atoms\n")
+    start = np.array([0.3e-3] * 10 + [0.05e-3])
+    small = dem.grains_through_plates(tmp_path, 41.4e6, start[:10], start)
+    assert int(small["grains_through_plates"]) == 1 and 0 < float(small["volume_through_plates"]) < 1e-3
+    none = dem.grains_through_plates(tmp_path, 41.4e6, start, start)
+    assert int(none["grains_through_plates"]) == 0 and float(none["volume_through_plates"]) == 0.0
+    with pytest.raises(DemError) as err:
+        dem.grains_through_plates(tmp_path, 41.4e6, start[2:], start)
+    first = err.value.first_line
+    assert "liggghts.out" in first and "2 grains" in first and "41.4 MPa" in first and "through the plates" in first

@@ -73,3 +73,23 @@ def test_the_grains_mean_stress_is_the_closure_pressure(tmp_path, layers):
     ratio = paper.octahedral_shear_stress[loaded] / exact.octahedral_shear_stress[loaded]
     assert np.all(ratio >= 1.0 - 1e-9) and np.all(ratio < 1.1)
     assert loaded.any() and np.all(paper.stress[loaded, 2, 2] <= 0) and paper.closure_pressure == pytest.approx(13.8e6)
+
+
+def test_the_fragments_fit_inside_their_parent_without_overlaps_and_keep_its_volume():
+    """Paper Fig. 4: two R/2 and two R/3 fragments, scaled by 1.4559 at full size; placed unscaled they lie
+    inside the parent and touch, never overlap (the chain inserts them so and grows them in the DEM)."""
+    from proppant_wf.physics.fragments import FRAGMENT_SCALE, fragments
+
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        stress = rng.normal(size=(3, 3))
+        radius = rng.uniform(0.05e-3, 0.5e-3)
+        centre = rng.uniform(0, 1e-3, size=3)
+        centres, full = fragments(centre, radius, stress + stress.T)
+        inserted = full / FRAGMENT_SCALE
+        assert np.sum(full**3) == pytest.approx(radius**3, rel=1e-12)
+        reach = np.linalg.norm(centres - centre, axis=1) + inserted
+        assert np.all(reach <= radius * (1 + 1e-12))
+        gaps = [np.linalg.norm(centres[i] - centres[j]) - inserted[i] - inserted[j]
+                for i in range(4) for j in range(i + 1, 4)]
+        assert min(gaps) >= -1e-3 * radius

@@ -204,7 +204,6 @@ def test_a_check_without_its_series_is_not_run_never_passed():
 
 #: What each conclusion finds on the tiny chain (2.4 mm, rigid plates, Hertz; docs/paper.md, "Measured"):
 #: True where the chain agrees with the paper, False where it does not (the cause is in docs/paper.md).
-#: Fig. 23 is not here: its tiny crushing cascade loses atoms in LIGGGHTS at 41.4 MPa (docs/paper.md).
 TINY_VERDICTS = {
     ("fig16_17", "embedment_falls_with_modulus"): True,
     ("fig16_17", "embedment_flattens_above_5_gpa"): True,
@@ -216,13 +215,16 @@ TINY_VERDICTS = {
     ("fig18_19", "small_grains_keep_width"): False,
     # 14 grains: the pack's arrangement, not the modulus, sets the gap between the distributions
     ("fig20_21", "distribution_matters_less_on_stiff_rock"): False,
+    # the Weibull spread (m = 3) breaks the weakest large grain at 6.9 MPa already; the paper's Eq. 5 has none
+    ("fig23", "crushing_onset"): False,
+    ("fig23", "layers_keep_conductivity"): True,
 }
 
 
 @pytest.fixture(scope="module")
 def tiny_tables(tmp_path_factory):
-    """Each figure of TINY_VERDICTS at its tiny scale through the real chain (LIGGGHTS, lbmpy; 18 points of a
-    2.4 mm pack between rigid plates, 1 pressure: about 5 min on 2 free cores, 18 min at load 8):
+    """Each figure of TINY_VERDICTS at its tiny scale through the real chain (LIGGGHTS, lbmpy; 20 points of a
+    2.4 mm pack between rigid plates, 1 pressure, fig23 two with crushing: about 8 min on 2 free cores):
     (root, figure -> its SI records). ``PWF_PAPER_TINY_DIR`` keeps the runs in a folder of one's own (a rerun
     is then served from its cache)."""
     if shutil.which("liggghts") is None:

@@ -162,9 +162,9 @@ def test_the_csv_has_the_bytes_of_the_pre_split_results(tmp_path):
         expected = [HEADER + ",grains,crushed_grains,fragment_volume_fraction,anisotropy,"
                              "conductivity_without_fines_mD_ft,hold_time_h,initial_Rp_top_mm,initial_Rv_top_mm,"
                              "initial_Ra_top_mm,initial_Rp_bottom_mm,initial_Rv_bottom_mm,initial_Ra_bottom_mm,"
-                             "plastic_volume_m3",
+                             "plastic_volume_m3,grains_through_plates",
                     *(row + f",5,0,0,{anisotropy},nan,0" + ",nan" * 6 + (",0" if rows is COUPLED_ROWS else ",nan")
-                      for row in rows)]
+                      + ",0" for row in rows)]
         assert path.read_text() == "\n".join(expected) + "\n"
     assert results.CSV_COLUMNS[:len(HEADER.split(","))] == tuple(HEADER.split(","))
     rigid = results.rows(run)

@@ -42,7 +42,7 @@ import jinja2
 import numpy as np
 
 from proppant_wf.case import Case
-from proppant_wf.case.units import exact
+from proppant_wf.case.units import exact, format_quantity
 from proppant_wf.chain.pack import Pack
 from proppant_wf.chain.solver_process import run_solver
 from proppant_wf.chain.watch import LogWatch
@@ -656,6 +656,8 @@ def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, t
                                                          edits_file="edits.in" if edits else None))
     seconds = run_liggghts(directory, case.dem.mpi_ranks, watch=watch, force_tolerance=case.dem.force_tolerance)
     result = parse_step(directory, settings, bottom_z=0.0)
+    result |= grains_through_plates(directory, closure_pressure, result["radius"],
+                                    _radii_at_start(pack, previous, edits is not None))
     # paper_linear: how far the size classes put the grains' wall springs off pi R E_a (Hertz: exact radii)
     linear = case.dem.contact_model != contact.HERTZ
     result["stiffness_class_error"] = np.float64(size_classes(case).stiffness_error(result["radius"]) if linear
@@ -679,4 +681,36 @@ def run_step(directory: Path, case: Case, pack: Pack, closure_pressure: float, t
         "liggghts_seconds": seconds,
         "grains": int(result["radius"].size),
         "wall_contacts": int(result["wall_contact_force"].shape[0]),
+        "grains_through_plates": int(result["grains_through_plates"]),
     }
+
+
+LOST_LIMIT = 0.05  # of the grain volume: beyond it a step's grains pressed through the plates end the run
+
+
+def _radii_at_start(pack: Pack, previous: Path | None, edited: bool) -> np.ndarray:
+    """The radii of the grains a step starts with: the (edited) pack's, or those the step before ended with."""
+    if previous is None or edited:
+        return pack.radii
+    with np.load(previous / "dem.npz") as prev:
+        return np.asarray(prev["radius"])
+
+
+def grains_through_plates(directory: Path, closure_pressure: float, radii_end: np.ndarray,
+                          radii_start: np.ndarray) -> dict[str, np.ndarray]:
+    """The grains the step lost through the plates (count and volume fraction); a loss beyond ``LOST_LIMIT`` of
+    the grain volume is a :class:`DemError`.
+
+    LIGGGHTS drops a grain that leaves the box (``thermo_modify lost ignore``). Between plates it can leave only
+    through a plate: pressed into a soft plate beyond its own radius (the Hertz contact far outside its range,
+    mostly small fragments on soft rock at high pressure), its centre crosses the mesh and the wall expels it on
+    the far side. Such a grain is embedded in the face; it is counted, not kept.
+    """
+    lost = int(radii_start.size - radii_end.size)
+    volume = float(1.0 - np.sum(radii_end**3) / np.sum(radii_start**3)) if lost > 0 else 0.0
+    if volume > LOST_LIMIT:
+        mpa = format_quantity(closure_pressure, "MPa", "pressure")
+        raise DemError(f"{lost} grains ({volume:.1%} of the grain volume) were pressed through the plates at {mpa}:"
+                       f" the grain-plate contact is far beyond its range on this rock (overlap > radius); more "
+                       f"than {LOST_LIMIT:.0%} ends the run", directory / "liggghts.out")
+    return {"grains_through_plates": np.int64(max(lost, 0)), "volume_through_plates": np.float64(volume)}

@@ -129,17 +129,23 @@ def edits_deck(edits: GrainEdits, density: float, classes: SizeClasses | None = 
 
 
 def _growth(ids: np.ndarray, radii: np.ndarray, density: float) -> list[str]:
-    """Grow the created grains from ``GROW_FROM`` of their radius to full size, with drag while they do."""
+    """Grow the created grains from ``GROW_FROM`` of their radius to full size, with drag while they do.
+
+    The top plate stands still meanwhile (its servo stopped): a crushed grain no longer carries its load, and a
+    servo running on would drive the plate onto the growing fragments, pressing them through a soft plate.
+    """
     mass = density * 4.0 / 3.0 * np.pi * float(np.mean(radii**3))
     lines = [f"group pwf_new id {ids[0]}:{ids[-1]}",
              f"variable pwf_drag equal {exact(mass)}/({GROW_STEPS}*dt)",
-             "fix pwf_grow_drag pwf_new viscous ${pwf_drag}"]
+             "fix pwf_grow_drag pwf_new viscous ${pwf_drag}",
+             "fix_modify ${pwf_servo} servo/integrate stop"]
     for stage in range(1, GROW_STAGES + 1):
         scale = GROW_FROM + (1.0 - GROW_FROM) * stage / GROW_STAGES
         lines += [f"set atom {gid} diameter {exact(2 * r * scale)} density {exact(density)}"
                   for gid, r in zip(ids, radii, strict=True)]
         lines.append(f"run {GROW_STEPS}")
-    return lines + ["unfix pwf_grow_drag", "group pwf_new delete", "variable pwf_drag delete"]
+    return lines + ["fix_modify ${pwf_servo} servo/integrate start", "unfix pwf_grow_drag", "group pwf_new delete",
+                    "variable pwf_drag delete"]
 
 
 def edited_pack(pack: Pack, grains: GrainSet) -> Pack:

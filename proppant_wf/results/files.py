@@ -82,6 +82,8 @@ COLUMNS: dict[str, tuple[str, str | None, str | None]] = {
     "initial_Ra_bottom_mm": ("initial_ra_bottom", "mm", "length"),
     # plastic plates (mechanisms.plasticity): rock yielded so far, both plates; 0 elastic plates, NaN rigid ones
     "plastic_volume_m3": ("plastic_volume", None, None),
+    # grains pressed through a plate so far (chain/dem.py drops them; 0 almost always)
+    "grains_through_plates": ("grains_through_plates", None, None),
 }
 CSV_COLUMNS = tuple(COLUMNS)
 

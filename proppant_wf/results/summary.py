@@ -101,6 +101,7 @@ class RunSummary:
     grains: np.ndarray  # int, grains in the pack after this pressure (fragments of crushed grains included)
     crushed_grains: np.ndarray  # int, grains that broke at this pressure (all cascade rounds; fragments too)
     fragment_volume_fraction: np.ndarray  # 1, of the grain volume in fragments (crushing keeps the volume)
+    grains_through_plates: np.ndarray  # int, so far: pressed through a plate (embedded beyond their radius), dropped
     anisotropy: np.ndarray  # 1, kx / ky when flow.directions asks for both; NaN with one direction
     conductivity_without_fines: np.ndarray  # m^3, the same grains and faces with the fines cleared; NaN: no fines
     hold_time: np.ndarray  # s at this closure pressure (creep with ``hold:``: one entry per time; else 0)
@@ -217,6 +218,7 @@ def _dem_step(result: RunResult, n: int, initial: float, initial_t: float) -> di
             "fragment_volume_fraction": float(np.sum(d["radius"][d["grain_id"] > result.pack.info["grains"]] ** 3)
                                               / np.sum(d["radius"] ** 3)),
             "hold_time": float(record.info.get("hold_time", 0.0)),
+            "grains_through_plates": _through_plates(result, n, int(d["radius"].size)),
         }
     rigid = None
     if result.reference:  # the same closure pressure between rigid plates (a held step names its pressure)
@@ -231,6 +233,15 @@ def _dem_step(result: RunResult, n: int, initial: float, initial_t: float) -> di
         "embedment_ratio": fracture.embedment_ratio(depth, initial),
         "rigid_width_reduction": NAN if rigid is None else rigid,
     }
+
+
+def _through_plates(result: RunResult, n: int, grains_now: int) -> int:
+    """Grains lost through the plates up to the n-th closure step: the pack's, plus those the crushing cascades
+    created, less those they deleted, less those left (chain/dem.py drops a grain pressed through a plate)."""
+    tallies = [step.info for step in [result.seating, *result.steps[: n + 1]]]
+    created = sum(int(info.get("grains_created", 0)) for info in tallies)
+    deleted = sum(int(info.get("grains_deleted", 0)) for info in tallies)
+    return int(result.pack.info["grains"]) + created - deleted - grains_now
 
 
 def _rock_step(result: RunResult, record: StageRecord) -> dict[str, Any]:
