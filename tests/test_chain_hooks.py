@@ -82,21 +82,10 @@ def test_the_plugin_group_brings_the_test_mechanisms():
 
 # -- refusal ----------------------------------------------------------------------------------------------
 
-def test_run_refuses_the_rough_shale_case_before_any_solver(tmp_path):
-    out = tmp_path / "out"
-    proc = pwf("run", "cases/ceramic_monolayer_shale_rough.yaml", "--out", str(out), plugins=False)
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].endswith(  # rough faces are in the chain, not yet on coupled FE plates
-        "mechanisms.roughness: changes the plate faces, which the coupled FE plates do not take yet; set "
-        "coupling.enabled: false to run it between rigid plates")
-    assert not any(out.glob("stages/*")) and not (out / "results.csv").exists()
-
-
-def test_check_accepts_the_rough_shale_case_and_notes_what_run_would_refuse():
+def test_check_accepts_the_rough_shale_case_on_coupled_plates_without_a_note():
     proc = pwf("check", "cases/ceramic_monolayer_shale_rough.yaml", plugins=False)
     assert proc.returncode == 0 and "valid case" in proc.stdout
-    assert "note: mechanisms.roughness: changes the plate faces, which the coupled FE plates" in proc.stderr
+    assert "note:" not in proc.stderr  # rough faces run on the coupled FE plates (tests/test_rough_coupled.py)
 
 
 def test_a_plugin_without_chain_hooks_is_refused_too(tmp_path):
@@ -106,10 +95,10 @@ def test_a_plugin_without_chain_hooks_is_refused_too(tmp_path):
     assert "mechanisms.test_fast_only: not in the solver chain yet" in proc.stderr
 
 
-def test_plate_faces_with_coupled_fe_plates_are_refused(tmp_path):
-    proc = pwf("run", str(write_case(tmp_path, "coupled_bump", coupling={"enabled": True},
-                                     mechanisms={"test_bump": {}})), "--out", str(tmp_path / "out"))
-    assert proc.returncode == 2 and "mechanisms.test_bump: changes the plate faces" in proc.stderr
+def test_plate_faces_with_coupled_fe_plates_are_accepted(tmp_path):
+    proc = pwf("check", str(write_case(tmp_path, "coupled_bump", coupling={"enabled": True},
+                                       mechanisms={"test_bump": {}})))
+    assert proc.returncode == 0 and "note:" not in proc.stderr, proc.stderr
 
 
 # -- the chain through each hook (real LIGGGHTS and lbmpy) --------------------------------------------------

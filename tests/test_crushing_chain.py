@@ -111,3 +111,25 @@ def test_grains_pressed_through_the_plates_are_counted_and_a_large_loss_ends_the
         dem.grains_through_plates(tmp_path, 41.4e6, start[2:], start)
     first = err.value.first_line
     assert "liggghts.out" in first and "2 grains" in first and "41.4 MPa" in first and "through the plates" in first
+
+
+def _crushed_by_pressure(result) -> list[int]:
+    return [int(step.info.get("grains_deleted", 0)) for step in result.steps]
+
+
+def test_with_the_papers_criterion_sand_breaks_from_27_6_mpa_and_ceramic_holds_at_41_4_mpa(tmp_path):
+    """Paper Figs. 22-23 and its conductivity tests: a 20/40 sand monolayer does not crush at 6.9 MPa and has
+    begun to by 27.6 MPa (4,000 psi); 20/40 ceramic does not crush at 41.4 MPa. The paper's Eq. 5 (one strength
+    for every grain: weibull_modulus 1000), Hertz contacts, 2.4 mm, rigid 20 GPa plates (~2 min)."""
+    paper_eq5 = {"strength": "50 MPa", "weibull_modulus": 1000, "min_fragment_radius": "0.1 mm"}
+    base = {"rock": {"preset": "sandstone_2h", "youngs_modulus": "20 GPa"}, "coupling": {"enabled": False},
+            "flow": {"enabled": False}, "mechanisms": {"crushing": paper_eq5}}
+    sand = pipeline.run(small_case(proppant={"type": "sand", "sieve": "20/40"}, **base,
+                                   closure_pressures=["6.9 MPa", "27.6 MPa"]),
+                        tmp_path / "sand", pipeline.Progress(quiet=True))
+    at_6_9, at_27_6 = _crushed_by_pressure(sand)
+    assert at_6_9 == 0 and at_27_6 > 0
+    ceramic = pipeline.run(small_case(proppant={"type": "ceramic", "sieve": "20/40"}, **base,
+                                      closure_pressures=["41.4 MPa"]),
+                           tmp_path / "ceramic", pipeline.Progress(quiet=True))
+    assert _crushed_by_pressure(ceramic) == [0]

@@ -75,7 +75,8 @@ def test_resolve_parses_units_and_fills_defaults():
     ({"crushing": {"strength": "2 MPa"}}, "mechanisms.crushing.strength: '2 MPa' is out of range; allowed 5 MPa"),
     ({"crushing": {"strength": 50}}, "mechanisms.crushing.strength: 50 has no unit"),
     ({"crushing": {"stregth": "50 MPa"}},
-     "mechanisms.crushing.stregth: unknown parameter; allowed: min_fragment_radius, seed, strength"),
+     "mechanisms.crushing.stregth: unknown parameter; allowed: ceramic_weibull_modulus, min_fragment_radius, seed, "
+     "strength, weibull_modulus"),
     ({"softening": {"modulus_ratio": 3}}, "mechanisms.softening.modulus_ratio: 3 is out of range"),
     ({"teleport": {}}, "mechanisms.teleport: unknown mechanism; allowed:"),
     ({"creep": "fast"}, "mechanisms.creep: must be a mapping"),

@@ -215,8 +215,9 @@ TINY_VERDICTS = {
     ("fig18_19", "small_grains_keep_width"): False,
     # 14 grains: the pack's arrangement, not the modulus, sets the gap between the distributions
     ("fig20_21", "distribution_matters_less_on_stiff_rock"): False,
-    # the Weibull spread (m = 3) breaks the weakest large grain at 6.9 MPa already; the paper's Eq. 5 has none
-    ("fig23", "crushing_onset"): False,
+    # with the paper's Eq. 5 (one strength: weibull_modulus 1000 in cases/paper/fig23.yaml); the default spread
+    # m = 3 breaks the weakest large grain at 6.9 MPa already (docs/paper.md)
+    ("fig23", "crushing_onset"): True,
     ("fig23", "layers_keep_conductivity"): True,
 }
 

@@ -132,10 +132,9 @@ def test_pwf_check_refuses_a_bad_surface_with_one_line(tmp_path):
     assert proc.stderr.count("\n") == 1 and "surface.hurst: 0 is out of range; allowed 0.05 to 1" in proc.stderr
 
 
-def test_rough_faces_on_coupled_fe_plates_are_refused_before_any_solver():
-    case = case_mod.from_dict(tiny(surface=ROUGH, coupling={"enabled": True}))
-    with pytest.raises(CaseError, match="^surface.type: self_affine faces are not taken by the coupled FE plates"):
-        mech_mod.chain_plan(case)
+def test_rough_faces_on_coupled_fe_plates_are_planned():  # the chain runs them: tests/test_rough_coupled.py
+    case = case_mod.from_dict(tiny(surface=ROUGH, coupling={"enabled": True}, mechanisms={"roughness": {}}))
+    assert "roughness" in {m.name for m, _ in mech_mod.chain_plan(case).active}
 
 
 # -- measured height maps --------------------------------------------------------------------------------------

@@ -1,5 +1,7 @@
 # Paper Fig. 23: embedment ratio and conductivity against closure pressure with crushing sand (mechanism
-# `crushing`: Eq. 5 on each grain's contact stress, four fragments per crushed grain, the 50 MPa of Table 3):
+# `crushing`: Eq. 5 on each grain's contact stress, four fragments per crushed grain, the 50 MPa of Table 3 for
+# every grain as the paper has it - weibull_modulus 1000 is that sharp criterion; the mechanism's default 3
+# spreads the strengths and breaks the weakest large grains from 6.9 MPa, docs/paper.md):
 # monolayers of sand 20/40 and 40/70 (the sand size distribution of Fig. 3), of homogeneous 0.63 mm sand, and
 # two layers of sand 20/40, on rock of 1 and 20 GPa. 4 series x 2 moduli = 8 points.
 #
@@ -23,17 +25,17 @@ scales:
   reduced:
     set: {plates: {length_x: 2.8 mm, length_y: 2.8 mm, thickness: 3 mm}, coupling: {enabled: false},
           flow: {backend: lbm, voxel: 0.04 mm},
-          mechanisms: {crushing: {strength: 50 MPa}}}
+          mechanisms: {crushing: {strength: 50 MPa, weibull_modulus: 1000}}}
   paper:
     set: {plates: {length_x: 10 mm, length_y: 10 mm, thickness: 5 mm}, flow: {backend: lbm, voxel: 0.02 mm},
-          mechanisms: {crushing: {strength: 50 MPa}}}
+          mechanisms: {crushing: {strength: 50 MPa, weibull_modulus: 1000}}}
   tiny:
     set:
       plates: {length_x: 2.4 mm, length_y: 2.4 mm, thickness: 5 mm}
       closure_pressures: [6.9 MPa, 41.4 MPa]
       coupling: {enabled: false}
       flow: {backend: lbm, voxel: 0.06 mm}
-      mechanisms: {crushing: {strength: 50 MPa}}
+      mechanisms: {crushing: {strength: 50 MPa, weibull_modulus: 1000}}
     grid: {rock.youngs_modulus: [1 GPa]}
     series: [sand_20_40, two_layers]
 slurm: {partition: batch, time: "08:00:00", memory: 32G, cpus: 4, account: myproject}

@@ -132,6 +132,7 @@ class Flow:
 
 SURFACE_TYPES = ("smooth", "self_affine", "file")
 SURFACE_FACES = ("independent", "matched")
+SURFACE_FORMATS = ("grid", "points")  # surface.format of a file surface: a gridded height map or a point cloud
 
 
 @dataclass(frozen=True)
@@ -142,7 +143,9 @@ class Surface:
     (:mod:`proppant_wf.physics.surfaces`) of RMS height ``rms`` (or the paper's Ra ``ra``), Hurst exponent,
     cutoff wavelengths, ``faces`` independent (mismatched) or matched (the top face the bottom one moved up by
     the aperture); ``file``: a measured height map (``.npy``/``.csv``, rows along y) in ``unit``, spanning the
-    plate or tiled at ``spacing``, for the bottom face and, with ``top_file``, the top one (else matched).
+    plate or tiled at ``spacing``, for the bottom face and, with ``top_file``, the top one (else matched); with
+    ``format: points`` a point cloud instead (x, y, z lines, x and y in ``xy_unit``), detrended and gridded over
+    its scan, which it tiles the plate with (``physics.surfaces.point_cloud_heights``).
     """
 
     type: str = "smooth"
@@ -157,6 +160,8 @@ class Surface:
     top_file: str | None = None
     unit: float = 1e-6  # m per height unit of the map files
     spacing: float | None = None  # m between map samples; None: the map spans the plate
+    format: str = "grid"  # file surfaces: grid (a gridded height map) or points (a scattered x, y, z cloud)
+    xy_unit: float | None = None  # m per x, y unit of a point cloud's files (None: a gridded map)
 
 
 @dataclass(frozen=True)
@@ -599,7 +604,7 @@ def _with_surface(case: Case, value: Any, folder: str | Path | None) -> Case:
 
 
 _SURFACE_FIELDS = {"self_affine": {"type", "rms", "ra", "hurst", "short_cutoff", "long_cutoff", "seed", "faces"},
-                   "file": {"type", "file", "top_file", "unit", "spacing"}, "smooth": {"type"}}
+                   "file": {"type", "file", "top_file", "unit", "spacing", "format", "xy_unit"}, "smooth": {"type"}}
 
 
 def _surface(value: Any, folder: str | Path | None, plates: Plates) -> Surface:
@@ -634,31 +639,68 @@ def _surface(value: Any, folder: str | Path | None, plates: Plates) -> Surface:
 
 
 def _surface_file(section: dict[str, Any], folder: str | Path | None, plates: Plates) -> Surface:
-    """``surface: {type: file, ...}``: the map files, inside the case's folder, read once here to check them."""
-    from proppant_wf.physics.surfaces import read_height_map
-
+    """``surface: {type: file, ...}``: the measured faces' files, inside the case's folder, read once here to
+    check them: gridded height maps (``format: grid``, the default) or point clouds (``format: points``)."""
     if "file" not in section:
-        raise CaseError("surface.file: missing; name the height map (.npy or .csv) relative to the case's folder")
-    lengths = units.UNITS["length"]
-    unit = section.get("unit")
-    if not isinstance(unit, str) or unit not in lengths:
-        raise CaseError(f"surface.unit: {show(unit)} is not a length unit of the map's heights; "
-                        f"allowed: {', '.join(lengths)}")
-    kw: dict[str, Any] = {"type": "file", "unit": lengths[unit]}
+        raise CaseError("surface.file: missing; name the height map (.npy or .csv) or the point cloud "
+                        "(format: points) relative to the case's folder")
+    kind = _choice(section.get("format", "grid"), "surface.format", SURFACE_FORMATS)
+    heights = "of the map's heights" if kind == "grid" else "of the cloud's heights (z)"
+    unit = _length_unit(section.get("unit"), "surface.unit", heights)
+    kw: dict[str, Any] = {"type": "file", "format": kind, "unit": unit}
+    if kind == "grid" and "xy_unit" in section:
+        raise CaseError(f"surface.xy_unit: {show(section['xy_unit'])} is for a point cloud's x, y "
+                        "(surface.format: points); a gridded map's samples are surface.spacing apart")
+    if kind == "points":
+        if "spacing" in section:
+            raise CaseError(f"surface.spacing: {show(section['spacing'])} is for a gridded map; a point cloud's "
+                            "x, y place its points (surface.xy_unit, default surface.unit)")
+        kw["xy_unit"] = (kw["unit"] if "xy_unit" not in section else
+                         _length_unit(section["xy_unit"], "surface.xy_unit", "of the cloud's x, y"))
     for key in ("file", "top_file"):
         if key not in section:
             continue
         path = _inside_folder(section[key], folder, f"surface.{key}")
         try:
-            read_height_map(path)
+            _check_measured(path, kw, plates)
         except (OSError, ValueError) as exc:
             reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-            raise CaseError(f"surface.{key}: {show(section[key])} {loading.one_line(reason, 100)}") from None
+            limit = 100 if kind == "grid" else 120  # a cloud's reasons quote its line and point
+            raise CaseError(f"surface.{key}: {show(section[key])} {loading.one_line(reason, limit)}") from None
         kw[key] = str(path)
     if "spacing" in section:
         kw["spacing"] = _quantity(section["spacing"], "length", "surface.spacing", 0.01e-6,
                                   max(plates.length_x, plates.length_y), "um")
     return Surface(**kw)
+
+
+def _length_unit(value: Any, field_name: str, what: str) -> float:
+    """Metres per ``value``, a length unit's name (``um``), else the one-line refusal naming the allowed ones."""
+    lengths = units.UNITS["length"]
+    if not isinstance(value, str) or value not in lengths:
+        raise CaseError(f"{field_name}: {show(value)} is not a length unit {what}; allowed: {', '.join(lengths)}")
+    return lengths[value]
+
+
+def _check_measured(path: Path, kw: dict[str, Any], plates: Plates) -> None:
+    """Read one measured face's file as the chain will (ValueError or OSError: why not). A point cloud is
+    gridded too, and its grid's spacing must lie in the range of ``surface.spacing`` (a wrong ``xy_unit``
+    shows there: a scan in mm read as m samples 1000 times too far apart)."""
+    from proppant_wf.physics import surfaces
+
+    if kw["format"] == "grid":
+        if path.suffix.lower() in (".txt", ".xyz"):  # read_height_map refuses them: say what would read them
+            raise ValueError("must be a .npy or .csv height map; a .txt or .xyz point cloud needs "
+                             "surface.format: points")
+        surfaces.read_height_map(path)
+        return
+    grid = surfaces.load_point_cloud(path, kw["unit"], kw["xy_unit"])
+    rows, cols = grid.heights.shape
+    lo, hi = 0.01e-6, max(plates.length_x, plates.length_y)
+    for axis, step in (("x", grid.period_x / cols), ("y", grid.period_y / rows)):
+        if not lo <= step <= hi:
+            raise ValueError(f"samples {_bound(step, 'um', 'length')} apart in {axis}; allowed "
+                             f"{_bound(lo, 'um', 'length')} to {_bound(hi, 'um', 'length')} (check surface.xy_unit)")
 
 
 def _inside_folder(value: Any, folder: str | Path | None, field_name: str) -> Path:

@@ -24,6 +24,12 @@ concave spot). Each face's mean is taken off its patches, so that the DEM's plat
 servo does not travel the plates' body compression every iteration. The iteration is relaxed with Aitken's
 dynamic factor (:func:`relax`): on soft rock the plain iteration oscillates or runs away.
 
+Rough faces (the run's ``initial_faces.npz``: ``surface:`` and ``plate_faces`` hooks; :func:`run_faces`): the FE
+plates' face cells are the plate grid's and their contact-face nodes sit on the rough face (rock stage input
+``face_height``); the DEM plates are then the faces' height grids, not patches (a flat patch per grain would
+flatten the face): rough height + FE field + each contact's own FE response in its zone
+(:func:`own_response_grid`), relaxed node by node (:func:`relax_grids`).
+
 Loop at one closure pressure (all stages cached in ``<run>/coupling/stages/``; the per-pressure result is the
 outer stage ``dem-<tag>`` of the run's own workspace)::
 
@@ -67,6 +73,7 @@ import numpy as np
 from proppant_wf.case import Case
 from proppant_wf.chain import dem, rock
 from proppant_wf.chain.pack import Pack
+from proppant_wf.errors import CaseError
 from proppant_wf.physics import contact, fracture, hertz, surfaces
 from proppant_wf.physics.interpolation import bilinear
 from proppant_wf.workflow.workspace import StageRecord, Workspace, atomic_save_npz, data_hash
@@ -74,6 +81,7 @@ from proppant_wf.workflow.workspace import StageRecord, Workspace, atomic_save_n
 KERNEL_OUTPUT = "kernel.npz"
 ROCK_OUTPUT = "coupling.npz"
 HISTORY_OUTPUT = "history.npz"
+GRID_OUTPUT = "plate_grid.npz"  # rough faces: the plate height grids an inner DEM stage ran with
 OUTPUTS = ("dem.npz", "restart.bin", ROCK_OUTPUT, HISTORY_OUTPUT)
 PLATES = ("top", "bottom")
 MESH_ID = {"top": 0, "bottom": 1}  # order of the meshes in the deck's wall/gran fix
@@ -101,14 +109,68 @@ class Settings:
     python: str | None
 
 
-def settings(case: Case) -> Settings:
+def settings(case: Case, faces: RoughFaces | None = None) -> Settings:
+    """The case's coupling numbers; with rough faces the FE face cells are the plate grid's (:func:`rough_cells`)."""
     c = case.coupling
-    cells = c.rock_cells(case.plates)
+    cells = c.rock_cells(case.plates) if faces is None else rough_cells(case, faces)
     cell = max(case.plates.length_x / cells[0], case.plates.length_y / cells[1])
     return Settings(cells=cells, grading=c.grading, support=c.support, patch_radius=c.patch_cells * cell,
                     tolerance=c.tolerance,
                     max_iterations=c.max_iterations, relaxation=c.relaxation, acceleration=c.acceleration,
                     python=None)  # rock.run_rock_stage: $PWF_DOLFINX_PYTHON or this interpreter, never the case
+
+
+def rough_cells(case: Case, faces: RoughFaces) -> tuple[int, int, int]:
+    """The FE mesh of plates with rough faces: the plate grid's cells on the face, so that every face node of the
+    FE plate is a node of the rough face (taken by index, exactly), the case's cells through the thickness.
+    A ``coupling.cells`` that sets other face cells is refused (CaseError, one line)."""
+    given = case.coupling.cells
+    nx, ny = faces.cells
+    if given is not None and tuple(given[:2]) != (nx, ny):
+        raise CaseError(f"coupling.cells: {list(given)} cannot carry the rough faces' {nx} x {ny} plate grid; "
+                        f"allowed: auto or [{nx}, {ny}, nz]")
+    return nx, ny, case.coupling.rock_cells(case.plates)[2]
+
+
+@dataclass(frozen=True)
+class RoughFaces:
+    """A run's rough contact faces as the coupled FE plates take them: heights (ny+1, nx+1) ``[j, i]`` on the plate
+    grid's nodes ``x``, ``y``, each in its plate's local frame (above the face's plane, toward the fracture:
+    the bottom face as it is, the top face mirrored)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    bottom: np.ndarray
+    top: np.ndarray
+
+    @property
+    def cells(self) -> tuple[int, int]:
+        return self.x.size - 1, self.y.size - 1
+
+    def local(self, plate: str) -> np.ndarray:
+        """The face's heights in its plate's frame (the rock stage's ``face_height``)."""
+        return self.bottom if plate == "bottom" else self.top
+
+    def key(self) -> str:
+        """A content hash of the faces (part of the coupled stages' keys)."""
+        return data_hash({"x": self.x, "y": self.y, "bottom": self.bottom, "top": self.top})
+
+
+def run_faces(inner: Workspace) -> RoughFaces | None:
+    """The rough faces of the run that owns the coupling's cache ``inner`` (its ``initial_faces.npz``, which the
+    pipeline writes before any DEM step: the case's ``surface:`` and the ``plate_faces`` hooks); None when the
+    faces are flat or the run has no such file."""
+    from proppant_wf.results.summary import INITIAL_FACES_OUTPUT  # summary imports this module
+
+    path = inner.root.parent / INITIAL_FACES_OUTPUT
+    if not path.is_file():
+        return None
+    with np.load(path) as f:
+        x, y, bottom, top = f["x"], f["y"], f["bottom"], f["top"]
+    if not (np.any(bottom) or np.any(top)):
+        return None
+    # the files hold [x, y] heights along +z; the top face's plate frame is mirrored
+    return RoughFaces(x, y, np.ascontiguousarray(bottom.T), np.ascontiguousarray(-top.T))
 
 
 def hashed_inputs(case: Case) -> dict[str, Any]:
@@ -182,13 +244,15 @@ def _subcell_g(s: np.ndarray, a: float, b: float) -> np.ndarray:
 
 
 def _rock_args(case: Case, st: Settings, points: np.ndarray, forces: np.ndarray, youngs: float | None = None,
-               plastic_state: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
+               plastic_state: dict[str, np.ndarray] | None = None, face_height: np.ndarray | None = None
+               ) -> dict[str, Any]:
+    rough = {} if face_height is None else {"face_height": face_height}  # the plate's rough contact face
     return dict(length_x=case.plates.length_x, length_y=case.plates.length_y, thickness=case.plates.thickness,
                 cells=np.array(st.cells), grading=st.grading, youngs_modulus=youngs or case.rock.youngs_modulus,
                 poisson_ratio=case.rock.poisson_ratio, support=st.support,
                 contact_points=np.asarray(points, float).reshape(-1, 2),
                 contact_forces=np.asarray(forces, float).reshape(-1, 3),
-                patch_radius=np.full(len(points), st.patch_radius)) | _plastic_args(case, plastic_state)
+                patch_radius=np.full(len(points), st.patch_radius)) | _plastic_args(case, plastic_state) | rough
 
 
 def _plastic_args(case: Case, state: dict[str, np.ndarray] | None) -> dict[str, Any]:
@@ -264,14 +328,16 @@ def _run_rock(jobs: dict[str, dict[str, Any]], root: Path, python: str | None) -
         return dict(zip(jobs, pool.map(one, jobs), strict=True))
 
 
-def kernel_stage(directory: Path, case: Case) -> dict[str, Any]:
+def kernel_stage(directory: Path, case: Case, faces: RoughFaces | None = None) -> dict[str, Any]:
     """Unit-load FE solves that give the plate's own response to one contact anywhere (``kernel.npz``).
 
     Three solves with a unit compressive load on the coupling's patch: at the centre node (the kernel), and a
     quarter and a half cell off it in x (the sub-cell factor g). A fourth, half a cell from the side y = 0,
-    is kept for the record (``side_self``: how much more compliant the plate is there).
+    is kept for the record (``side_self``: how much more compliant the plate is there). With rough faces the
+    solves run on the flat plate of the rough faces' mesh: one kernel serves both faces (a rough face changes
+    the self-compliance by ~2 %; docs/coupling.md, "Rough faces on the coupled plates").
     """
-    st = settings(case)
+    st = settings(case, faces)
     nx, ny, _ = st.cells
     lx, ly = case.plates.length_x, case.plates.length_y
     hx, hy = lx / nx, ly / ny
@@ -335,27 +401,64 @@ def _used_plates(d: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
 
 
 @dataclass(frozen=True)
+class PlateGrids:
+    """The DEM plates of rough faces: both faces as height grids (ny+1, nx+1) ``[j, i]`` on the plate grid's nodes
+    (STL, two triangles per cell), in the DEM frame: ``bottom`` the bottom face's z, ``top`` the top face's z
+    above the servo's plate z. ``shift_bottom``, ``shift_top``: the FE means taken off them (recorded only)."""
+
+    bottom: np.ndarray
+    top: np.ndarray
+    shift_bottom: float = 0.0
+    shift_top: float = 0.0
+
+    def of(self, plate: str) -> np.ndarray:
+        return self.bottom if plate == "bottom" else self.top
+
+    def save(self, path: Path) -> None:
+        atomic_save_npz(path, bottom=self.bottom, top=self.top, shift_bottom=np.float64(self.shift_bottom),
+                        shift_top=np.float64(self.shift_top))
+
+    @classmethod
+    def load(cls, path: Path) -> PlateGrids:
+        with np.load(path) as g:
+            return cls(g["bottom"], g["top"], float(g["shift_bottom"]), float(g["shift_top"]))
+
+
+@dataclass(frozen=True)
 class DemStep:
     """What one DEM run of the loop hands to the rock side: its ``dem.npz`` and the plate surface it ran with
-    (by plate: the patch points and their heights in the DEM frame, and each face's mean taken off them)."""
+    (by plate: the patch points and their heights in the DEM frame, and each face's mean taken off them; with
+    rough faces the plate grids, ``grids``)."""
 
     data: dict[str, np.ndarray]
     surface_points: dict[str, np.ndarray]
     surface_heights: dict[str, np.ndarray]
     shift_bottom: float
     shift_top: float
+    grids: PlateGrids | None = None
 
     @property
     def plate_z(self) -> float:
         """The servo's plate z (bottom_z is 0), at the target force."""
         return float(self.data["width_at_target"])
 
+    def surface_at(self, plate: str, x: np.ndarray, y: np.ndarray, lx: float, ly: float) -> np.ndarray:
+        """The plate surface the DEM ran with at points (x, y), DEM frame (the top one above the plate z)."""
+        xy = np.column_stack([x, y])
+        if self.grids is None:
+            return dem.patch_height_at(self.surface_points[plate], self.surface_heights[plate], lx, ly, xy)
+        grid = self.grids.of(plate)
+        return surfaces.stl_face_height(np.linspace(0.0, lx, grid.shape[1]), np.linspace(0.0, ly, grid.shape[0]),
+                                        grid.T, xy[:, 0], xy[:, 1])
+
 
 def read_dem_step(dem_dir: Path) -> DemStep:
     with np.load(dem_dir / "dem.npz") as d:
         data = {k: d[k] for k in d.files}
         used = _used_plates(d)
-    return DemStep(data, {"bottom": used[0], "top": used[2]}, {"bottom": used[1], "top": used[3]}, used[4], used[5])
+    grids = PlateGrids.load(dem_dir / GRID_OUTPUT) if (dem_dir / GRID_OUTPUT).is_file() else None
+    shifts = (used[4], used[5]) if grids is None else (grids.shift_bottom, grids.shift_top)
+    return DemStep(data, {"bottom": used[0], "top": used[2]}, {"bottom": used[1], "top": used[3]}, *shifts, grids)
 
 
 @dataclass(frozen=True)
@@ -410,6 +513,7 @@ class PlateResponse:
     surface: PlateSurface
     roughness: surfaces.Roughness
     fields: dict[str, Any]
+    grid: np.ndarray | None = None  # rough faces: the plate surface on the face nodes (ny+1, nx+1), plate frame
 
 
 def _grains_near(step: DemStep, plate: str, loaded: np.ndarray, lx: float, ly: float) -> np.ndarray:
@@ -418,7 +522,7 @@ def _grains_near(step: DemStep, plate: str, loaded: np.ndarray, lx: float, ly: f
     radius_of, position = step.data["radius"], step.data["position"]
     mean_d = float(np.mean(2.0 * radius_of))
     grain_xy = np.mod(position[:, :2], [lx, ly])
-    surface_z = dem.patch_height_at(step.surface_points[plate], step.surface_heights[plate], lx, ly, grain_xy)
+    surface_z = step.surface_at(plate, grain_xy[:, 0], grain_xy[:, 1], lx, ly)
     if plate == "bottom":
         gap = position[:, 2] - radius_of - surface_z
     else:
@@ -427,9 +531,11 @@ def _grains_near(step: DemStep, plate: str, loaded: np.ndarray, lx: float, ly: f
 
 
 def plate_response(step: DemStep, plate: str, loads: ContactLoads, fe: dict[str, Any], kernel: Kernel,
-                   case: Case) -> PlateResponse:
+                   case: Case, faces: RoughFaces | None = None) -> PlateResponse:
     """The plate surface under the grains, the Hertz indentation under each contact and the face's roughness
-    from one plate's FE solve ``fe`` (the rock stage's output)."""
+    from one plate's FE solve ``fe`` (the rock stage's output). With rough ``faces`` the face is the rough
+    heights plus the FE displacement (``<plate>_face_u`` holds that face; ``<plate>_face_height`` the FE face
+    nodes' heights) and the plate surface is also given on the face nodes (:func:`own_response_grid`)."""
     lx, ly = case.plates.length_x, case.plates.length_y
     grain, rock_mat = case.proppant, case.rock
     e_star = hertz.effective_modulus(grain.youngs_modulus, grain.poisson_ratio, rock_mat.youngs_modulus,
@@ -437,7 +543,10 @@ def plate_response(step: DemStep, plate: str, loads: ContactLoads, fe: dict[str,
     share = hertz.plate_share(grain.youngs_modulus, grain.poisson_ratio, rock_mat.youngs_modulus,
                               rock_mat.poisson_ratio)
     face_x, face_y, face_u = fe["face_x"], fe["face_y"], fe["face_u"]
-    mean_uz = surfaces.face_mean(face_x, face_y, face_u[:, :, 2])
+    mean_uz = surfaces.face_mean(face_x, face_y, face_u[:, :, 2])  # of the displacement: the aperture's
+    if faces is not None:  # the deformed rough face (the heights' mean is 0: the mean line stays)
+        face_u = face_u.copy()
+        face_u[:, :, 2] += faces.local(plate)
     near = _grains_near(step, plate, loads.grain, lx, ly)
     near_xy = np.mod(step.data["position"][:, :2], [lx, ly])[near]
     normal = -loads.force[:, 2]
@@ -463,7 +572,57 @@ def plate_response(step: DemStep, plate: str, loads: ContactLoads, fe: dict[str,
         f"{plate}_rp": np.float64(rough.rp), f"{plate}_rv": np.float64(rough.rv),
         f"{plate}_ra": np.float64(rough.ra), f"{plate}_solve_seconds": np.float64(fe["solve_seconds"]),
     }
-    return PlateResponse(mean_uz, surface, rough, fields)
+    if faces is None:
+        return PlateResponse(mean_uz, surface, rough, fields)
+    fields[f"{plate}_face_height"] = fe["face_z"]
+    own_grid = own_response_grid(face_x, face_y, loads.xy, normal * indents, near_xy, kernel, lx, ly)
+    return PlateResponse(mean_uz, surface, rough, fields, face_u[:, :, 2] + own_grid)
+
+
+def own_response_grid(face_x: np.ndarray, face_y: np.ndarray, points: np.ndarray, normal: np.ndarray,
+                      near_xy: np.ndarray, kernel: Kernel, lx: float, ly: float) -> np.ndarray:
+    """Each contact's own FE response (m, depression > 0) on the face nodes (ny+1, nx+1) of its zone: the nodes
+    nearer to it (periodic) than to any other contact or near grain. Added to the FE face there, it leaves the
+    field of the other contacts under each grain, at every node of its zone rather than on one flat patch, so
+    that a rough face keeps its shape under the grain; a node in an unloaded grain's zone keeps the FE field."""
+    from scipy.spatial import cKDTree
+
+    X, Y = np.meshgrid(face_x, face_y)
+    own = np.zeros(X.size)
+    if not len(points):
+        return own.reshape(X.shape)
+    seeds = _wrap(np.vstack([points, near_xy.reshape(-1, 2)]), lx, ly)
+    nodes = _wrap(np.column_stack([X.ravel(), Y.ravel()]), lx, ly)
+    _, owner = cKDTree(seeds, boxsize=[lx, ly]).query(nodes)
+    mine = np.flatnonzero(owner < len(points))
+    k = owner[mine]
+    # the FE plate is a window, not periodic: a contact's own response across a seam is not in its field
+    own[mine] = normal[k] * kernel.response(points[k, 0], points[k, 1], X.ravel()[mine], Y.ravel()[mine])
+    return own.reshape(X.shape)
+
+
+def _wrap(xy: np.ndarray, lx: float, ly: float) -> np.ndarray:
+    """Points moved into [0, lx) x [0, ly) (a periodic tree refuses a point on the far side)."""
+    box = np.array([lx, ly])
+    out = np.mod(xy, box)
+    return np.where(out >= box, out - box, out)
+
+
+def next_plate_grids(step: DemStep, responses: dict[str, PlateResponse]) -> tuple[PlateGrids, float]:
+    """Rough faces: the plate grids G(x) for the next DEM run (each face's plate surface on its nodes, the
+    face's FE mean taken off, the top one mirrored into the DEM frame) and the surface residual
+    ``max |G(x) - x|`` against the grids the DEM step ran with."""
+    grids = {}
+    for plate in PLATES:
+        surface, mean = responses[plate].grid, responses[plate].mean_uz
+        assert surface is not None
+        grids[plate] = surface - mean if plate == "bottom" else mean - surface
+    out = PlateGrids(grids["bottom"], grids["top"], responses["bottom"].mean_uz, responses["top"].mean_uz)
+    ran_with = step.grids
+    if ran_with is None:
+        return out, float("inf")
+    change = max(float(np.abs(out.of(p) - ran_with.of(p)).max()) for p in PLATES)
+    return out, change
 
 
 def next_plate_surface(step: DemStep, responses: dict[str, PlateResponse], lx: float, ly: float
@@ -485,7 +644,8 @@ def next_plate_surface(step: DemStep, responses: dict[str, PlateResponse], lx: f
 
 
 def rock_iteration(directory: Path, case: Case, kernel: Kernel, dem_dir: Path,
-                   plastic: dict[str, dict[str, np.ndarray]] | None = None) -> dict[str, Any]:
+                   plastic: dict[str, dict[str, np.ndarray]] | None = None, faces: RoughFaces | None = None
+                   ) -> dict[str, Any]:
     """The rock side of one coupling iteration, written to ``coupling.npz`` (docs/coupling.md):
 
     1. the DEM run's contact loads on each plate (:func:`contact_loads`; data DEM -> FE);
@@ -495,19 +655,25 @@ def rock_iteration(directory: Path, case: Case, kernel: Kernel, dem_dir: Path,
     4. the plate surface for the next DEM run and its residual (:func:`next_plate_surface`; data FE -> DEM).
 
     Plastic plates start from ``plastic`` (each plate's state at the previous closure pressure; None: virgin) at
-    every iteration of a pressure: the iterations are fixed-point iterates of one load step.
+    every iteration of a pressure: the iterations are fixed-point iterates of one load step. Rough ``faces``:
+    the FE plates' contact faces carry them, and the next DEM plates are height grids (:func:`next_plate_grids`).
     """
-    st = settings(case)
+    st = settings(case, faces)
     lx, ly = case.plates.length_x, case.plates.length_y
     step = read_dem_step(dem_dir)
     loads = {plate: contact_loads(step, plate, lx, ly) for plate in PLATES}
     start = time.perf_counter()
     out = _run_rock({plate: _rock_args(case, st, loads[plate].xy, loads[plate].force,
-                                       plastic_state=(plastic or {}).get(plate)) for plate in PLATES},
+                                       plastic_state=(plastic or {}).get(plate),
+                                       face_height=None if faces is None else faces.local(plate)) for plate in PLATES},
                     directory, st.python)
     rock_seconds = time.perf_counter() - start
-    responses = {plate: plate_response(step, plate, loads[plate], out[plate], kernel, case) for plate in PLATES}
+    responses = {plate: plate_response(step, plate, loads[plate], out[plate], kernel, case, faces)
+                 for plate in PLATES}
     heights, surface_change = next_plate_surface(step, responses, lx, ly)
+    grids = None
+    if faces is not None:
+        grids, surface_change = next_plate_grids(step, responses)
     transducer = step.plate_z + step.shift_top + step.shift_bottom
     aperture = fracture.aperture(transducer, responses["top"].mean_uz, responses["bottom"].mean_uz)
 
@@ -529,6 +695,8 @@ def rock_iteration(directory: Path, case: Case, kernel: Kernel, dem_dir: Path,
                "next_shift_bottom": np.float64(responses["bottom"].mean_uz),
                "next_shift_top": np.float64(responses["top"].mean_uz),
                "surface_change": np.float64(surface_change)}
+    if grids is not None:
+        result |= {"next_bottom_grid": grids.bottom, "next_top_grid": grids.top}
     result |= _plastic_fields(out)
     atomic_save_npz(directory / ROCK_OUTPUT, **result)
     return {"aperture": aperture, "transducer_width": transducer, "rock_seconds": rock_seconds,
@@ -578,13 +746,8 @@ def relax(current: dem.PlateMeshes | None, current_grains: dict[str, np.ndarray]
     omega = first_omega
     if auto and previous_residual:
         common = [k for k in residual if k in previous_residual]
-        r1 = np.array([previous_residual[k] for k in common])
-        r2 = np.array([residual[k] for k in common])
-        d = r2 - r1
-        if common and float(d @ d) > 0.0:
-            omega = float(np.clip(-previous_omega * float(r1 @ d) / float(d @ d), 0.05, 2.0))
-        else:
-            omega = previous_omega
+        omega = aitken(np.array([previous_residual[k] for k in common]), np.array([residual[k] for k in common]),
+                       previous_omega)
     heights = {}
     for plate in PLATES:
         values = []
@@ -596,14 +759,37 @@ def relax(current: dem.PlateMeshes | None, current_grains: dict[str, np.ndarray]
     return nxt, omega, residual
 
 
+def aitken(r1: np.ndarray, r2: np.ndarray, previous_omega: float) -> float:
+    """Aitken's factor from two successive residuals (limited to [0.05, 2]; the previous one when they agree)."""
+    d = r2 - r1
+    if not r1.size or float(d @ d) == 0.0:
+        return previous_omega
+    return float(np.clip(-previous_omega * float(r1 @ d) / float(d @ d), 0.05, 2.0))
+
+
+def relax_grids(current: PlateGrids, output: PlateGrids, previous_residual: np.ndarray | None,
+                previous_omega: float, first_omega: float, auto: bool) -> tuple[PlateGrids, float, np.ndarray]:
+    """:func:`relax` for rough faces' plate grids: the residual is G(x) - x at every node of both grids."""
+    x = np.concatenate([current.bottom.ravel(), current.top.ravel()])
+    residual = np.concatenate([output.bottom.ravel(), output.top.ravel()]) - x
+    omega = first_omega
+    if auto and previous_residual is not None:
+        omega = aitken(previous_residual, residual, previous_omega)
+    nxt = (x + omega * residual).reshape(2, *current.bottom.shape)
+    return dataclasses.replace(output, bottom=nxt[0], top=nxt[1]), omega, residual
+
+
 def plate_grains(coupling_npz: Path) -> dict[str, np.ndarray]:
     with np.load(coupling_npz) as c:
         return {plate: c[f"next_{plate}_grains"] for plate in PLATES}
 
 
-def next_plates(coupling_npz: Path) -> dem.PlateMeshes:
-    """The DEM plate patches a rock iteration produced for the next DEM run."""
+def next_plates(coupling_npz: Path) -> dem.PlateMeshes | PlateGrids:
+    """The DEM plate patches (rough faces: grids) a rock iteration produced for the next DEM run."""
     with np.load(coupling_npz) as c:
+        if "next_bottom_grid" in c.files:
+            return PlateGrids(c["next_bottom_grid"], c["next_top_grid"], float(c["next_shift_bottom"]),
+                              float(c["next_shift_top"]))
         return dem.PlateMeshes(bottom_points=c["next_bottom_points"], bottom_heights=c["next_bottom_heights"],
                                top_points=c["next_top_points"], top_offsets=c["next_top_offsets"],
                                shift_bottom=float(c["next_shift_bottom"]), shift_top=float(c["next_shift_top"]))
@@ -620,14 +806,17 @@ def inner_workspace(ws: Workspace) -> Workspace:
     return Workspace(ws.root / "coupling", store=ws.nested_store("coupling"))
 
 
-def kernel_inputs(case: Case) -> dict[str, Any]:
-    return {k: case.section(k) for k in ("rock", "plates")} | hashed_inputs(case)
+def kernel_inputs(case: Case, faces: RoughFaces | None = None) -> dict[str, Any]:
+    inputs = {k: case.section(k) for k in ("rock", "plates")} | hashed_inputs(case)
+    return inputs if faces is None else inputs | {"rock_cells": list(settings(case, faces).cells)}
 
 
 def kernel_record(inner: Workspace, case: Case) -> StageRecord:
-    """The plate's unit response (stage ``rock-kernel`` of the coupling's cache; computed once per case)."""
-    return inner.stage("rock-kernel", inputs=kernel_inputs(case), upstream=[], run=lambda d: kernel_stage(d, case),
-                       outputs=[KERNEL_OUTPUT])
+    """The plate's unit response (stage ``rock-kernel`` of the coupling's cache; computed once per case, on the
+    mesh of the run's rough faces where it has them)."""
+    faces = run_faces(inner)
+    return inner.stage("rock-kernel", inputs=kernel_inputs(case, faces), upstream=[],
+                       run=lambda d: kernel_stage(d, case, faces), outputs=[KERNEL_OUTPUT])
 
 
 def pressure_stage(directory: Path, inner: Workspace, case: Case, pack: Pack, tag: str, pressure: float,
@@ -662,7 +851,8 @@ def _copy_failed_logs(inner: Workspace, directory: Path, since: float) -> None:
 def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, tag: str, pressure: float,
                    previous: StageRecord | None, upstream: StageRecord, log: Callable[[str], None],
                    edits: str | None = None) -> dict[str, Any]:
-    st = settings(case)
+    faces = run_faces(inner)
+    st = settings(case, faces)
     kernel_stage_record = kernel_record(inner, case)
     if not kernel_stage_record.cached:
         log(f"rock kernel (unit-load FE solves): {kernel_stage_record.seconds:.1f} s, self-compliance "
@@ -670,8 +860,13 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
     kernel = Kernel.load(kernel_stage_record.path(KERNEL_OUTPUT))
     base_inputs = {k: case.section(k) for k in ("proppant", "rock", "plates", "dem")} | hashed_inputs(case) | {
         "closure_pressure": pressure} | ({} if edits is None else {"grain_edits": data_hash(edits)})
-    if previous is None:
+    if faces is not None:
+        base_inputs["rough_faces"] = faces.key()
+    plates: dem.PlateMeshes | PlateGrids | None
+    if previous is None:  # the pack's own faces: flat, or the rough faces as they are (rigid)
         plates, grains_now, dem_prev = None, None, None
+        if faces is not None:
+            plates = PlateGrids(faces.bottom, -faces.top)
     else:  # the previous pressure's plates as they are (scaling them by p / p_prev fails when the contacts change)
         plates = next_plates(previous.path(ROCK_OUTPUT))
         grains_now, dem_prev = plate_grains(previous.path(ROCK_OUTPUT)), previous.directory
@@ -685,13 +880,14 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
         dem_record = inner.stage(
             f"dem-{tag}-i{k}", inputs=base_inputs | {"iteration": k, "plates": _plates_key(plates)},
             upstream=chain,
-            run=lambda d, prev=dem_prev, pl=plates, k=k: dem.run_step(d, case, pack, pressure, f"{tag}_i{k}", prev, pl,
-                                                                      edits=edits if k == 0 else None, watch=log),
-            outputs=list(dem.OUTPUTS))
+            run=lambda d, prev=dem_prev, pl=plates, k=k: _dem_iteration(d, case, pack, pressure, f"{tag}_i{k}", prev,
+                                                                        pl, edits if k == 0 else None, log),
+            outputs=list(dem.OUTPUTS) + ([GRID_OUTPUT] if isinstance(plates, PlateGrids) else []))
         rock_record = inner.stage(
             f"rock-{tag}-i{k}", inputs=base_inputs | {"iteration": k} | plastic_key,
             upstream=[dem_record, kernel_stage_record],
-            run=lambda d, dd=dem_record.directory: rock_iteration(d, case, kernel, dd, plastic), outputs=[ROCK_OUTPUT])
+            run=lambda d, dd=dem_record.directory: rock_iteration(d, case, kernel, dd, plastic, faces),
+            outputs=[ROCK_OUTPUT])
         info_d, info_r = dem_record.info, rock_record.info
         change = abs(info_r["aperture"] - rows[-1]["aperture"]) if rows else float("nan")
         # the width change of a full step: the step to this iteration's plates was omega times the residual
@@ -717,11 +913,19 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
         chain = [dem_record, rock_record]
         output = next_plates(rock_record.path(ROCK_OUTPUT))
         output_grains = plate_grains(rock_record.path(ROCK_OUTPUT))
-        plates, omega, residual_prev = relax(plates, grains_now, output, output_grains, residual_prev, omega,
-                                             st.relaxation if k == 0 else omega, st.acceleration and k > 0)
+        if isinstance(output, PlateGrids):
+            assert isinstance(plates, PlateGrids)
+            plates, omega, residual_prev = relax_grids(plates, output, residual_prev, omega,
+                                                       st.relaxation if k == 0 else omega, st.acceleration and k > 0)
+        else:
+            assert not isinstance(plates, PlateGrids)
+            plates, omega, residual_prev = relax(plates, grains_now, output, output_grains, residual_prev, omega,
+                                                 st.relaxation if k == 0 else omega, st.acceleration and k > 0)
         grains_now, dem_prev = output_grains, dem_record.directory
     assert dem_record is not None and rock_record is not None
-    for name in ("dem.npz", "restart.bin"):
+    for name in ("dem.npz", "restart.bin", GRID_OUTPUT):
+        if name == GRID_OUTPUT and not dem_record.path(name).is_file():
+            continue  # patch plates: their surface is in dem.npz
         shutil.copyfile(dem_record.path(name), directory / name)
     shutil.copyfile(rock_record.path(ROCK_OUTPUT), directory / ROCK_OUTPUT)
     history = {key: np.array([r[key] for r in rows]) for key in rows[0]}
@@ -740,7 +944,19 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
     return info
 
 
-def _plates_key(plates: dem.PlateMeshes | None) -> str | None:
+def _dem_iteration(directory: Path, case: Case, pack: Pack, pressure: float, tag: str, previous: Path | None,
+                   plates: dem.PlateMeshes | PlateGrids | None, edits: str | None,
+                   log: Callable[[str], None]) -> dict[str, object]:
+    """One DEM run of the loop: on patch plates, or on rough faces' plate grids (STL; kept in ``plate_grid.npz``
+    for the rock side)."""
+    if isinstance(plates, PlateGrids):
+        plates.save(directory / GRID_OUTPUT)
+        return dem.run_step(directory, case, pack, pressure, tag, previous, edits=edits,
+                            faces=(plates.bottom, plates.top), watch=log)
+    return dem.run_step(directory, case, pack, pressure, tag, previous, plates, edits=edits, watch=log)
+
+
+def _plates_key(plates: dem.PlateMeshes | PlateGrids | None) -> str | None:
     """A content hash of the plate patches a DEM run starts with (part of its stage key)."""
     if plates is None:
         return None

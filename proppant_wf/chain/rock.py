@@ -10,6 +10,9 @@ forces of the proppant pack, and writes ``STAGE_DIR/rock_output.npz`` (atomicall
 
 Plate-local frame: the body is ``0 <= x <= Lx, 0 <= y <= Ly, -h <= z <= 0``; the contact face (facing the
 proppant) is ``z = 0`` and the far face ``z = -h``. Forces are those acting ON the plate; compression is -z.
+A rough contact face (input ``face_height``, the heights above z = 0 at the face nodes) moves each column of
+nodes by its height, tapered linearly to nothing at the far face (:func:`rough_node_z`); the faces' nodes are
+found by index (:func:`column_ends`), never by z.
 
 The Python-side helpers (:func:`write_rock_input`, :func:`read_rock_output`, :func:`run_rock_stage`) do not
 import dolfinx, so the workflow's main process stays light; everything that needs dolfinx is imported lazily
@@ -63,6 +66,8 @@ INPUT_KEYS: dict[str, bool] = {
     "contact_points": True,
     "contact_forces": True,
     "patch_radius": True,
+    # a rough contact face: its height above z = 0 at the face nodes (ny+1, nx+1) [j, i], m (default: flat)
+    "face_height": False,
     # a plastic plate (chain/rock_plastic.py): cohesion (Pa), friction_angle (deg), tensile_strength (Pa) and the
     # plastic state the step starts from (initial_plastic_strain, initial_equivalent_plastic_strain)
     **{key: False for key in rock_plastic.INPUT_KEYS},
@@ -204,7 +209,25 @@ def _read_input(path: Path) -> dict[str, Any]:
     inp["contact_points"] = np.clip(points, 0.0, [lx, ly])
     inp["contact_forces"] = forces
     inp["patch_radius"] = radius
+    if "face_height" in raw:
+        inp["face_height"] = _face_height(raw["face_height"], inp["cells"], inp["thickness"])
     return inp | rock_plastic.read_input(raw)
+
+
+def _face_height(raw: np.ndarray, cells: tuple[int, int, int], thickness: float) -> np.ndarray:
+    """The checked rough-face heights (ny+1, nx+1): finite and well inside the plate (the taper through the
+    thickness keeps every element's height positive while the heights stay above -thickness; half of it is
+    the limit taken, far above any fracture face)."""
+    heights = np.asarray(raw, dtype=float)
+    shape = (cells[1] + 1, cells[0] + 1)
+    if heights.shape != shape:
+        raise RockInputError(f"face_height has shape {heights.shape}; the face nodes are {shape} (ny+1, nx+1)")
+    if not np.all(np.isfinite(heights)):
+        raise RockInputError("face_height holds non-finite values")
+    if np.abs(heights).max() >= 0.5 * thickness:
+        raise RockInputError(f"face_height reaches {np.abs(heights).max():.3e} m; allowed below half the "
+                             f"thickness ({0.5 * thickness:.3e} m)")
+    return heights
 
 
 def graded_depths(nz: int, thickness: float, grading: float) -> np.ndarray:
@@ -380,7 +403,7 @@ def _import_fenicsx() -> Any:
 
 def plate_mesh(comm: Any, inp: dict[str, Any]) -> Any:
     """The plate ``[0, Lx] x [0, Ly] x [-h, 0]`` as a uniform box of hexahedra, then graded in z toward the
-    contact face (:func:`graded_depths`)."""
+    contact face (:func:`graded_depths`) and, with a ``face_height``, roughened (:func:`rough_node_z`)."""
     from dolfinx import mesh
 
     lx, ly, h = inp["length_x"], inp["length_y"], inp["thickness"]
@@ -389,7 +412,21 @@ def plate_mesh(comm: Any, inp: dict[str, Any]) -> Any:
                              cell_type=mesh.CellType.hexahedron)
     xg = domain.geometry.x
     xg[:, 2] = -_grade(np.clip(-xg[:, 2] / h, 0.0, 1.0), nz, h, inp["grading"])
+    if "face_height" in inp:
+        face_x, face_y = np.linspace(0.0, lx, nx + 1), np.linspace(0.0, ly, ny + 1)
+        xg[:, 2] = rough_node_z(xg, face_x, face_y, inp["face_height"], h)
     return domain
+
+
+def rough_node_z(xyz: np.ndarray, face_x: np.ndarray, face_y: np.ndarray, face_height: np.ndarray,
+                 thickness: float) -> np.ndarray:
+    """Node z of the roughened plate: each node of the structured box moved by its column's face height
+    (column (i, j) by index from x, y) times ``1 + z / h``, all of it on the contact face z = 0, none on the far
+    face z = -h. The linear taper scales every element's height by ``1 + height / h`` (near 1), so no element
+    of the graded mesh degenerates, however thin its layer; a face-layer-only shift would squeeze the first
+    layer by the whole height."""
+    i, j = _grid_index(xyz, face_x, face_y)
+    return xyz[:, 2] + face_height[j, i] * (1.0 + xyz[:, 2] / thickness)
 
 
 # --- function space -----------------------------------------------------------------------------------------
@@ -399,8 +436,9 @@ def plate_mesh(comm: Any, inp: dict[str, Any]) -> Any:
 class PlateSpace:
     """The displacement space and the node grids of the plate's two faces.
 
-    ``top`` and ``bottom`` are node numbers (ny+1, nx+1) of the contact face z = 0 and the far face z = -h,
-    indexed ``[j, i]``; ``face_x``, ``face_y`` the contact face's exact node coordinates (uniform to round-off).
+    ``top`` and ``bottom`` are node numbers (ny+1, nx+1) of the contact face (z = 0, or the rough face's
+    heights) and the far face z = -h, indexed ``[j, i]``; ``face_x``, ``face_y`` the contact face's exact node
+    coordinates (uniform to round-off).
     """
 
     V: Any
@@ -413,31 +451,37 @@ class PlateSpace:
 
 
 def function_space(domain: Any, inp: dict[str, Any]) -> PlateSpace:
-    """Vector Q1 Lagrange space and the node numbers of both faces."""
+    """Vector Q1 Lagrange space and the node numbers of both faces (by index: :func:`column_ends`)."""
     from dolfinx import fem
 
     lx, ly, h = inp["length_x"], inp["length_y"], inp["thickness"]
-    nx, ny, _ = inp["cells"]
+    nx, ny, nz = inp["cells"]
     V = fem.functionspace(domain, ("Lagrange", 1, (3,)))
     node_xyz = V.tabulate_dof_coordinates()  # one row per node (block of 3 dofs), serial: all owned
     face_x = np.linspace(0.0, lx, nx + 1)
     face_y = np.linspace(0.0, ly, ny + 1)
-    ztol = 1e-9 * h
-
-    def face_nodes(z0: float) -> np.ndarray:
-        """Node numbers (ny+1, nx+1) of the face z = z0, indexed [j, i]."""
-        on = np.flatnonzero(np.abs(node_xyz[:, 2] - z0) < ztol)
-        i, j = _grid_index(node_xyz[on], face_x, face_y)
-        grid = np.full((ny + 1, nx + 1), -1, dtype=np.int64)
-        grid[j, i] = on
-        if on.size != (nx + 1) * (ny + 1) or np.any(grid < 0):
-            raise RockStageError(f"face z={z0}: found {on.size} nodes, expected {(nx + 1) * (ny + 1)}")
-        return grid
-
-    top = face_nodes(0.0)
-    bottom = face_nodes(-h)
+    top, bottom = column_ends(node_xyz, face_x, face_y, nz + 1)
     # exact node coordinates of the face (the uniform x, y spacing of create_box, to round-off)
-    return PlateSpace(V, node_xyz, node_xyz[top[0, :], 0].copy(), node_xyz[top[:, 0], 1].copy(), top, bottom, ztol)
+    return PlateSpace(V, node_xyz, node_xyz[top[0, :], 0].copy(), node_xyz[top[:, 0], 1].copy(), top, bottom,
+                      1e-9 * h)
+
+
+def column_ends(xyz: np.ndarray, face_x: np.ndarray, face_y: np.ndarray, per_column: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Node numbers (ny+1, nx+1) [j, i] of the contact face and the far face of the structured plate: each
+    node's column (i, j) by index from its x, y, and in each column the highest node (the contact face, flat
+    or rough) and the lowest (the far face). Neither grading nor a rough face reorders a column's nodes."""
+    nx, ny = len(face_x) - 1, len(face_y) - 1
+    i, j = _grid_index(xyz, face_x, face_y)
+    column = np.where((i < 0) | (i > nx) | (j < 0) | (j > ny), (nx + 1) * (ny + 1), j * (nx + 1) + i)
+    counts = np.bincount(column, minlength=(nx + 1) * (ny + 1))
+    if counts.size != (nx + 1) * (ny + 1) or np.any(counts != per_column):
+        raise RockStageError(f"the plate's nodes do not form {(nx + 1) * (ny + 1)} columns of {per_column} "
+                             f"(found {counts.size} columns of {counts.min()} to {counts.max()})")
+    order = np.lexsort((xyz[:, 2], column))  # by column, then upward
+    lowest = order[::per_column].reshape(ny + 1, nx + 1)
+    highest = order[per_column - 1::per_column].reshape(ny + 1, nx + 1)
+    return highest, lowest
 
 
 # --- boundary conditions ------------------------------------------------------------------------------------
@@ -616,6 +660,7 @@ def face_results(space: PlateSpace, uh: Any, points: np.ndarray) -> dict[str, An
     return {
         "face_x": space.face_x,
         "face_y": space.face_y,
+        "face_z": space.node_xyz[space.top][:, :, 2].copy(),  # the contact face's nodes before the load
         "face_u": face_u,
         "far_face_uz_mean": face_mean(space.face_x, space.face_y, u_nodes[space.bottom][:, :, 2]),
         "contact_uz": contact_u[:, 2] if len(points) else np.zeros(0),
@@ -635,8 +680,11 @@ def von_mises_face(domain: Any, form: ElasticityForm, uh: Any, space: PlateSpace
     vm = fem.Function(Q, name="von_mises")
     vm.interpolate(fem.Expression(ufl.sqrt(1.5 * ufl.inner(s_dev, s_dev)), Q.element.interpolation_points))
     q_xyz = Q.tabulate_dof_coordinates()
-    on = np.flatnonzero(np.abs(q_xyz[:, 2]) < space.ztol)
-    qi, qj = _grid_index(q_xyz[on], space.face_x, space.face_y)
+    # the dofs at the contact-face node of their column (by index; the face need not be flat)
+    qi, qj = _grid_index(q_xyz, space.face_x, space.face_y)
+    face_z = space.node_xyz[space.top][:, :, 2]
+    on = np.flatnonzero(np.abs(q_xyz[:, 2] - face_z[qj, qi]) < space.ztol)
+    qi, qj = qi[on], qj[on]
     vm_sum = np.zeros((ny + 1, nx + 1))
     vm_cnt = np.zeros((ny + 1, nx + 1))
     np.add.at(vm_sum, (qj, qi), vm.x.array[on])

@@ -368,12 +368,5 @@ def chain_plan(case, fast_only: str = "refuse", mechanisms=None) -> ChainPlan:
             left_out.append(mech.name)
         else:
             raise CaseError(not_in_chain_message(mech.name))
-    for mech, _ in active:
-        if hooks.PLATE_FACES in mech.chain_hooks and case.coupling.enabled:
-            raise CaseError(f"mechanisms.{mech.name}: changes the plate faces, which the coupled FE plates do not "
-                            f"take yet; set coupling.enabled: false to run it between rigid plates")
-    surface = getattr(case, "surface", None)
-    if surface is not None and surface.type != "smooth" and case.coupling.enabled:
-        raise CaseError(f"surface.type: {surface.type} faces are not taken by the coupled FE plates yet; set "
-                        f"coupling.enabled: false to run them between rigid plates")
+    # rough faces (surface:, plate_faces hooks) run between rigid and coupled FE plates alike (chain/coupling.py)
     return ChainPlan(tuple(active), tuple(left_out))

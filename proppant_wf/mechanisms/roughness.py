@@ -6,7 +6,8 @@ Fast model: grains on a rough face do not line up: the mismatch of the faces lea
 
 Solver chain (hook ``plate_faces``): both faces get an independent seeded self-affine height field of RMS
 ``amplitude`` (``physics/surfaces.py``, the generator of the case's ``surface: {type: self_affine}``) with the
-fixed spectrum below; the DEM's STL plates and the pore space take them. The plate grid must resolve the short
+fixed spectrum below; the DEM's STL plates, the coupled FE plates' contact faces (chain/coupling.py: the FE face
+cells are then the plate grid's) and the pore space take them. The plate grid must resolve the short
 cutoff: :meth:`Roughness.apply_to_case` raises ``dem.plate_cells`` to what it needs, and refuses a case that
 set a coarser grid itself (docs/mechanisms.md, "Rough faces").
 """

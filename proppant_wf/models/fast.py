@@ -41,6 +41,7 @@ from proppant_wf import mechanisms as mech_mod
 from proppant_wf.chain.pack import LOOSE_FRACTION
 from proppant_wf.models.prediction import Prediction
 from proppant_wf.physics import contact, hertz
+from proppant_wf.physics.fragments import FRAGMENT_RADII, FRAGMENT_SCALE
 from proppant_wf.physics.porous import KOZENY_CARMAN  # one constant for both fidelities
 
 JAMMED_COVERAGE = 0.82  # projected-area fraction at which random discs jam (wall layer of a multilayer)
@@ -49,7 +50,9 @@ JAMMED_COVERAGE = 0.82  # projected-area fraction at which random discs jam (wal
 WALL_CONTACT_FRACTION = 0.45  # of a wall layer's grains touching the face (slab faces 0.35-0.47, seated 3 layers 0.5)
 JAMMED_POROSITY = 0.465  # porosity of a 3-layer pack after the seating rearranged it (0.4655, 0.4636; two packs)
 REFERENCE_COVERAGE = 0.75  # coverage of a "full monolayer" used to turn a mass per area into layers
-LOAD_ITERATIONS = 12  # fixed-point iterations load <-> crushing
+LOAD_ITERATIONS = 40  # fixed-point iterations load <-> crushing
+SURVIVAL_TOLERANCE = 1e-3  # a polydisperse monolayer's grain-by-grain crushing: converged share of a grain
+FRAGMENT_HEIGHT = FRAGMENT_SCALE * max(FRAGMENT_RADII)  # the largest fragment's diameter over its parent's
 
 
 @functools.lru_cache(maxsize=64)
@@ -110,6 +113,14 @@ class State:
     """Mean load on a grain-face contact, N (before ``fast_load``; a multilayer's is that of a column's foot)."""
     poly_width: np.ndarray | None = None
     """Aperture of a polydisperse monolayer, m (only there: the grains taller than it carry the load)."""
+    grain_radius: np.ndarray | None = None
+    """A polydisperse monolayer's grains on a face (quantiles of the size distribution), their radii, m (only there)."""
+    grain_force: np.ndarray | None = None
+    """Their loads (points, grains), N: each grain taller than the aperture carries its own (only there). A
+    ``fast_load`` hook may then crush grain by grain (``grain_crushed``) rather than on the mean load."""
+    grain_crushed: np.ndarray | None = None
+    """Fraction of each of those grains crushed (points, grains), set by a ``fast_load`` hook; ``crushed`` is then
+    its mean over the grains."""
     embedment: np.ndarray | None = None
     """Indentation of the rock per face, m: the rock's share of the Hertz approach when ``fast_embedment``
     sees it, which may change it (plasticity increases it); then limited to 0.95 grain radii."""
@@ -186,37 +197,56 @@ def _size_sample(distribution) -> np.ndarray:
 
 
 def _monolayer_closure(d: np.ndarray, n_a: float, p: np.ndarray, e_star: np.ndarray,
-                       apparent_modulus: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Aperture w(p) of a polydisperse monolayer, the loaded grains per area and their mean radius.
+                       apparent_modulus: float | None = None, survival: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Aperture w(p) of a polydisperse monolayer and each intact grain's load F_i there (points, grains).
 
     Each grain taller than w is squeezed by d - w, shared by its two Hertz grain-face contacts:
-    F_i = 4/3 E* sqrt(R_i) ((d_i - w)/2)^(3/2); the closure stress is n_a <F_i> (bisection in w). With
-    ``apparent_modulus`` (paper_linear) each contact is the rock's Hertz indentation in series with the grain's
-    spring pi R_i E_a (:func:`proppant_wf.physics.contact.series_force`).
+    F_i = 4/3 E* sqrt(R_i) ((d_i - w)/2)^(3/2); the closure stress is n_a <F_i> over the grains (bisection in
+    w). ``survival`` (points x grains; None: all intact) is the share of each grain not crushed: a crushed
+    grain's place is taken by its two largest fragments (physics/fragments.py, 0.728 d each), which carry load
+    once the aperture is below them. With ``apparent_modulus`` (paper_linear) each contact is the rock's Hertz
+    indentation in series with the grain's spring pi R_i E_a (:func:`proppant_wf.physics.contact.series_force`).
     """
     e_star = np.broadcast_to(e_star, p.shape)
+    intact = np.ones((p.size, d.size)) if survival is None else survival
+    sizes = np.concatenate([d, FRAGMENT_HEIGHT * d])
+    weight = np.concatenate([intact, 2.0 * (1.0 - intact)], axis=1)
     lo = np.full_like(p, 0.3 * d.min())
     hi = np.full_like(p, d.max())
 
-    def stress(w: np.ndarray) -> np.ndarray:
-        gap = np.clip(d[None, :] - w[:, None], 0.0, None) / 2.0
-        if apparent_modulus is None:
-            force = hertz.hertz_force(gap, d[None, :] / 2.0, e_star[:, None])
-        else:
-            hertz_part = hertz.approach_coefficient(d[None, :] / 2.0) * e_star[:, None] ** (-2.0 / 3.0)
-            force = contact.series_force(gap, hertz_part, contact.wall_stiffness(d[None, :] / 2.0, apparent_modulus))
-        return n_a * force.mean(axis=1)
+    # Hertz: F = 4/3 E* sqrt(R) gap^(3/2) (physics/hertz.py), its coefficient taken out of the bisection
+    coefficient = hertz.hertz_force(1.0, sizes[None, :] / 2.0, e_star[:, None])
 
-    for _ in range(40):  # 2^-40 of the size range
-        mid = 0.5 * (lo + hi)
-        too_open = stress(mid) < p
-        hi = np.where(too_open, mid, hi)
-        lo = np.where(too_open, lo, mid)
-    w = 0.5 * (lo + hi)
-    carrying = d[None, :] > w[:, None]
-    loaded = n_a * np.mean(carrying, axis=1)
-    radius = 0.5 * np.sum(carrying * d[None, :], axis=1) / np.maximum(carrying.sum(axis=1), 1)
-    return w, loaded, radius
+    def forces(w: np.ndarray) -> np.ndarray:
+        gap = np.clip(sizes[None, :] - w[:, None], 0.0, None) / 2.0
+        if apparent_modulus is None:
+            return coefficient * gap * np.sqrt(gap)
+        hertz_part = hertz.approach_coefficient(sizes[None, :] / 2.0) * e_star[:, None] ** (-2.0 / 3.0)
+        return contact.series_force(gap, hertz_part, contact.wall_stiffness(sizes[None, :] / 2.0, apparent_modulus))
+
+    w = _illinois(lambda w: n_a * np.sum(weight * forces(w), axis=1) / d.size - p, lo, hi, 1e-11 * float(d.max()))
+    return w, forces(w)[:, : d.size]
+
+
+def _illinois(excess, lo: np.ndarray, hi: np.ndarray, tolerance: float, steps: int = 60) -> np.ndarray:
+    """The root of ``excess`` (decreasing, > 0 at ``lo``, < 0 at ``hi``; arrays over the points) by the Illinois
+    regula falsi: a bracket like bisection's, closing superlinearly (~10 evaluations for bisection's 40)."""
+    f_lo, f_hi = excess(lo), excess(hi)
+    side = np.zeros_like(lo)
+    for _ in range(steps):
+        w = np.clip((lo * f_hi - hi * f_lo) / np.where(f_hi == f_lo, -1.0, f_hi - f_lo), lo, hi)
+        f = excess(w)
+        right = f < 0.0  # too open: the root is below w
+        hi, f_hi = np.where(right, w, hi), np.where(right, f, f_hi)
+        lo, f_lo = np.where(right, lo, w), np.where(right, f_lo, f)
+        # Illinois: halve the value kept at the end that stayed twice in a row
+        f_lo = np.where(right & (side > 0), 0.5 * f_lo, f_lo)
+        f_hi = np.where(~right & (side < 0), 0.5 * f_hi, f_hi)
+        side = np.where(right, 1.0, -1.0)
+        if np.all(hi - lo < tolerance):
+            break
+    return w
 
 
 def _columns(case, layers: float, n_a: float, volume: float, ds: float) -> dict[str, Any]:
@@ -360,12 +390,13 @@ def initial_state(case, p: np.ndarray, t: np.ndarray, pack: PackGeometry, scales
 
 def contact_loads(s: State, pack: PackGeometry, active, moduli: ContactModuli) -> None:
     """Step 3: the mean load per wall contact ``s.force``, self-consistent with crushing (``fast_load``); a
-    polydisperse monolayer's aperture ``s.poly_width``."""
+    polydisperse monolayer's aperture ``s.poly_width`` and grain loads (:func:`_monolayer_loads`)."""
     p = s.p
     loaders = [(m, prm) for m, prm in active if type(m).fast_load is not mech_mod.Mechanism.fast_load]
+    if pack.mono is not None:
+        _monolayer_loads(s, pack, loaders, moduli)
+        return
     for _ in range(LOAD_ITERATIONS if loaders else 1):
-        # crushing is judged on the mean grain load (all grains on the face sharing it) - a simplification
-        # for polydisperse monolayers, whose tallest grains carry more (see docs/fast_model.md)
         s.force = p / (s.n_wall * (1.0 - s.crushed))
         previous = s.crushed
         for m, params in loaders:
@@ -373,11 +404,33 @@ def contact_loads(s: State, pack: PackGeometry, active, moduli: ContactModuli) -
         if loaders:
             s.crushed = 0.5 * (previous + s.crushed)  # damped: the crushed fraction feeds back on the load
     s.force = p / (s.n_wall * (1.0 - s.crushed))
-    if pack.mono is not None:
-        # polydisperse monolayer: only the grains taller than the aperture carry the closure stress;
-        # crushed grains drop out and the aperture closes until enough others carry it
-        s.poly_width, _, _ = _monolayer_closure(pack.mono, pack.n_a * (1.0 - s.crushed), p, moduli.e_star,
-                                                moduli.apparent_modulus)
+
+
+def _monolayer_loads(s: State, pack: PackGeometry, loaders, moduli: ContactModuli) -> None:
+    """A polydisperse monolayer rests on its tallest grains, each with its own load (the chain finds 3 of 17
+    grains carrying a 2.4 mm pack at 13.8 MPa): the ``fast_load`` hooks see every grain's load and may crush
+    grain by grain (``grain_crushed``); crushed grains drop out and the aperture closes until the others carry
+    the closure stress, iterated to a fixed point. ``s.force`` stays the mean load over all grains on the face."""
+    p, mono = s.p, pack.mono
+    s.grain_radius = mono / 2.0
+    survival = np.ones((p.size, mono.size))
+    for _ in range(LOAD_ITERATIONS if loaders else 1):
+        s.poly_width, s.grain_force = _monolayer_closure(mono, pack.n_a, p, moduli.e_star, moduli.apparent_modulus,
+                                                         survival)
+        s.force = p / (s.n_wall * (1.0 - s.crushed))
+        s.grain_crushed = None
+        for m, params in loaders:
+            m.fast_load(s, params)
+        crushed_i = (np.broadcast_to(s.crushed[:, None], survival.shape) if s.grain_crushed is None
+                     else s.grain_crushed)
+        # from all intact, each pass crushes more (a crushed grain loads the others): monotone, undamped
+        previous, survival = survival, np.minimum(survival, 1.0 - crushed_i)
+        s.crushed = 1.0 - survival.mean(axis=1)
+        if np.max(np.abs(survival - previous)) < SURVIVAL_TOLERANCE:
+            break
+    s.poly_width, s.grain_force = _monolayer_closure(mono, pack.n_a, p, moduli.e_star, moduli.apparent_modulus,
+                                                     survival)
+    s.force = p / (s.n_wall * (1.0 - s.crushed))
 
 
 @dataclass(frozen=True)

@@ -30,15 +30,20 @@ Rough fracture faces (docs/inputs.md ``surface:``, docs/mechanisms.md "roughness
 * :func:`spectral_fit` recovers RMS and Hurst exponent from sampled heights (radially averaged spectrum).
 * :func:`read_height_map` and :func:`resample_periodic`: a measured gridded height map (``.npy`` or ``.csv``),
   taken as one period of the face and interpolated periodically (bilinear) onto the plate grid.
+* :func:`read_point_cloud`, :func:`grid_point_cloud` and :func:`point_cloud_heights`: a measured point cloud
+  (scattered x, y, z: a profilometer or laser-scan export), its best-fit plane removed, interpolated onto a
+  regular grid over the scan (linear on the Delaunay triangulation of the points and their periodic images;
+  scipy's qhull, imported only there), then taken as one period of the face like a gridded map.
 * :func:`stl_face_height`: a face between its grid nodes as the DEM's STL plates have it (two triangles per
   cell), to seat a pack on rough faces (:func:`seating_heights`).
 
-Numpy only: ``chain/rock.py`` imports this module in the rock subprocess.
+Numpy only at import: ``chain/rock.py`` imports this module in the rock subprocess.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -278,6 +283,275 @@ def _period_mean(nodes: np.ndarray) -> float:
     if h.shape[0] > 1 and h.shape[1] > 1 and np.array_equal(h[-1], h[0]) and np.array_equal(h[:, -1], h[:, 0]):
         return float(np.mean(h[:-1, :-1]))
     return float(np.mean(h))
+
+
+# --- measured faces: a point cloud -------------------------------------------------------------------------
+
+#: Fewest points of a point cloud (a 4 x 4 raster: a plane and some relief beyond it); the most is
+#: :data:`MAX_MAP_SAMPLES`, as for a gridded map.
+MIN_CLOUD_POINTS = 16
+#: Largest point-cloud file read (bytes): 64 characters a point at the most points.
+MAX_CLOUD_BYTES = 64 * MAX_MAP_SAMPLES
+POINT_CLOUD_SUFFIXES = (".csv", ".txt", ".xyz")
+_SEPARATORS = re.compile(r"[\s,;]+")  # profilometer exports: commas, semicolons, tabs or spaces
+_LINES = re.compile(r"\r\n|\r|\n")  # Unix, Windows and old Mac line ends
+
+
+@dataclass(frozen=True)
+class CloudGrid:
+    """A point cloud on a regular grid over its scan (SI): one period of the face, as a gridded map is."""
+
+    heights: np.ndarray  # (rows, cols), rows along y: the heights less the best-fit plane (m)
+    period_x: float  # m: the grid spans cols samples period_x / cols apart, from the scan's smallest x
+    period_y: float
+    plane: tuple[float, float, float]  # the removed plane z = a + b (x - x0) + c (y - y0): a (m), b, c
+    origin: tuple[float, float]  # (x0, y0): the scan's smallest x and y (m), the plate's origin
+
+
+def read_point_cloud(path: str | Path) -> np.ndarray:
+    """A scattered point cloud as stored: ``(N, 3)`` columns x, y, z in the file's own units.
+
+    UTF-8 text (``.csv``, ``.txt`` or ``.xyz``), one point a line, three numbers separated by commas,
+    semicolons, tabs or spaces; ``#`` starts a comment; the first line may be a header (no number in it).
+    ValueError with a short reason (the line, the allowed values) for anything else: another column count, a
+    word or a NaN or infinite value, fewer than :data:`MIN_CLOUD_POINTS` or more than :data:`MAX_MAP_SAMPLES`
+    points, an x, y given twice, points all on one line (:func:`check_cloud_geometry`).
+    """
+    path = Path(path)
+    if path.suffix.lower() not in POINT_CLOUD_SUFFIXES:
+        raise ValueError("must be a .csv, .txt or .xyz point cloud")
+    size = path.stat().st_size
+    if size > MAX_CLOUD_BYTES:
+        raise ValueError(f"is {size / 1e6:.0f} MB; allowed up to {MAX_CLOUD_BYTES / 1e6:.0f} MB of x, y, z lines")
+    try:
+        text = path.read_bytes().decode("utf-8-sig")  # a byte-order mark as spreadsheets write it
+    except UnicodeDecodeError:
+        raise ValueError("is not UTF-8 text; allowed x, y, z numbers, one point a line") from None
+    points, lines = _parse_cloud(text)
+    if len(points) < MIN_CLOUD_POINTS:
+        raise ValueError(f"has {len(points)} points; allowed {MIN_CLOUD_POINTS} to {MAX_MAP_SAMPLES:,}")
+    check_cloud_geometry(points[:, :2], lines)
+    return points
+
+
+def _parse_cloud(text: str) -> tuple[np.ndarray, np.ndarray]:
+    """The points ``(N, 3)`` of a point cloud's text and their line numbers ``(N,)`` (ValueError: why not)."""
+    rows: list[list[float]] = []
+    numbers: list[int] = []
+    first = True
+    for number, raw in enumerate(_LINES.split(text), 1):
+        tokens = [t for t in _SEPARATORS.split(raw.split("#", 1)[0]) if t]
+        if not tokens:
+            continue
+        values = [_number_or_none(t) for t in tokens]
+        if first and all(v is None for v in values):  # a header: x,y,z or X(mm) Y(mm) Z(um)
+            first = False
+            continue
+        first = False
+        word = next((t for t, v in zip(tokens, values, strict=True) if v is None), None)
+        if word is not None:
+            raise ValueError(f"line {number}: {_echo(word)} is not a number; allowed x, y, z numbers "
+                             "(a header first)")
+        if len(values) != 3:
+            raise ValueError(f"line {number} has {len(values)} columns; allowed 3 (x, y, z)")
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"line {number} holds a NaN or infinite value; allowed finite x, y, z")
+        if len(rows) == MAX_MAP_SAMPLES:
+            raise ValueError(f"has more than {MAX_MAP_SAMPLES:,} points; allowed {MIN_CLOUD_POINTS} to "
+                             f"{MAX_MAP_SAMPLES:,}")
+        rows.append(values)
+        numbers.append(number)
+    return np.array(rows, float).reshape(-1, 3), np.array(numbers, np.int64)
+
+
+def _number_or_none(token: str) -> float | None:
+    if "_" in token:  # float() reads 1_000 as 1000: no export writes that
+        return None
+    try:
+        return float(token)
+    except ValueError:
+        return None
+
+
+def _echo(token: str) -> str:
+    """A word of a file as a message quotes it: printable ASCII, at most about 30 characters."""
+    text = repr(token).encode("ascii", "backslashreplace").decode("ascii")
+    return text if len(text) <= 30 else text[:26] + "...'"
+
+
+def check_cloud_geometry(xy: np.ndarray, lines: np.ndarray | None = None) -> None:
+    """ValueError unless the points ``xy`` (N, 2) are distinct and span an area (not all on one line): two
+    heights at one x, y, or a scan without width, leave the interpolation undefined. ``lines``: each point's
+    line in its file, for the message."""
+    xy = np.asarray(xy, float)
+    order = np.lexsort((xy[:, 1], xy[:, 0]))
+    same = np.all(xy[order[1:]] == xy[order[:-1]], axis=1)
+    if np.any(same):
+        k = int(np.argmax(same))
+        where = "" if lines is None else " on lines {} and {}".format(*sorted(lines[order[[k, k + 1]]]))
+        x, y = xy[order[k]]
+        raise ValueError(f"repeats the point x = {x:g}, y = {y:g}{where}; allowed each x, y once")
+    spread = np.linalg.svd(xy - xy.mean(axis=0), compute_uv=False)
+    if not spread[1] > 1e-9 * spread[0]:
+        raise ValueError("has its points on one line; allowed a scan of an area (x and y both vary)")
+
+
+def cloud_period(coord: np.ndarray) -> float:
+    """The period along one axis of a scan taken as one period of the face: its span times ``n / (n - 1)``
+    for ``n`` distinct coordinates. A raster of ``n`` columns ``s`` apart: ``n s``, as a gridded map of those
+    samples; scattered points (``n`` about their count): the span, to within span / n."""
+    c = np.asarray(coord, float)
+    n = np.unique(c).size
+    return float((c.max() - c.min()) * n / (n - 1))
+
+
+def grid_point_cloud(points: np.ndarray) -> CloudGrid:
+    """A point cloud ``(N, 3)`` (SI) on a regular grid over its scan, its best-fit plane removed.
+
+    The least-squares plane through the points goes first (a scanned face is never level); the interpolation
+    then fills only the relief, and the rim is not extrapolated along the tilt. The grid starts at the scan's
+    smallest x and y, has its period (:func:`cloud_period`) and about the points' own spacing
+    (:func:`_cloud_grid_shape`): a full, evenly spaced raster is its own grid; other points are interpolated
+    (:func:`_interpolate_on_grid`).
+    """
+    p = np.asarray(points, float)
+    x0, y0 = float(p[:, 0].min()), float(p[:, 1].min())
+    x, y = p[:, 0] - x0, p[:, 1] - y0
+    check_cloud_geometry(np.column_stack([x, y]))  # again in SI: a shift may merge points a rounding apart
+    design = np.column_stack([np.ones_like(x), x - x.mean(), y - y.mean()])
+    coef = np.linalg.lstsq(design, p[:, 2], rcond=None)[0]
+    z = p[:, 2] - design @ coef
+    px, py = cloud_period(x), cloud_period(y)
+    if not (math.isfinite(px) and math.isfinite(py) and np.all(np.isfinite(z))):
+        raise ValueError("spans more than the largest number; allowed finite x, y spans and heights")
+    cols, rows = _cloud_grid_shape(x, y, px, py)
+    heights = _raster_on_grid(x, y, z, cols, rows)
+    if heights is None:
+        heights = _interpolate_on_grid(x, y, z, px, py, cols, rows)
+    if not np.all(np.isfinite(heights)):
+        raise ValueError("gives heights beyond the largest number; allowed finite heights")
+    a = float(coef[0] - coef[1] * x.mean() - coef[2] * y.mean())
+    return CloudGrid(heights, px, py, (a, float(coef[1]), float(coef[2])), (x0, y0))
+
+
+def _raster_on_grid(x: np.ndarray, y: np.ndarray, z: np.ndarray, cols: int, rows: int) -> np.ndarray | None:
+    """The heights ``(rows, cols)`` of a full raster evenly spaced in x and in y, as they are (its points are
+    the grid's nodes: what linear interpolation would give, without a triangulation); None for other clouds."""
+    ux, uy = np.unique(x), np.unique(y)
+    if (ux.size, uy.size) != (cols, rows) or x.size != cols * rows:
+        return None
+    for u in (ux, uy):
+        step = np.diff(u)
+        if not np.allclose(step, step.mean(), rtol=1e-6, atol=0.0):
+            return None
+    heights = np.empty((rows, cols))
+    heights[np.searchsorted(uy, y), np.searchsorted(ux, x)] = z  # distinct x, y: every node once
+    return heights
+
+
+def _interpolate_on_grid(x: np.ndarray, y: np.ndarray, z: np.ndarray, period_x: float, period_y: float,
+                         cols: int, rows: int) -> np.ndarray:
+    """Heights ``(rows, cols)`` at the nodes ``(i period_x / cols, j period_y / rows)``: linear on the Delaunay
+    triangulation (scipy's qhull) of the points and their periodic images near the cell's edges
+    (:func:`_periodic_images`: the scan is one period, so its rim interpolates across the seam instead of along
+    the hull's slivers); the nearest point's wherever a node is still outside the hull. The same values as
+    ``scipy.interpolate.griddata(..., "linear")``, but the barycentric weights are computed here
+    (:func:`_linear_on_nodes`): scipy's per-triangle LAPACK transforms take minutes on a busy node."""
+    from scipy.spatial import Delaunay, QhullError, cKDTree  # scipy only here: the rock subprocess imports us
+
+    hx, hy = period_x / cols, period_y / rows
+    tx, ty, tz = _periodic_images(x, y, z, period_x, period_y, 3.0 * max(hx, hy))
+    try:
+        simplices = Delaunay(np.column_stack([tx, ty])).simplices
+    except (QhullError, ValueError) as exc:
+        code = re.search(r"QH\d+", str(exc))
+        raise ValueError(f"cannot be triangulated (qhull {code.group() if code else 'refused'}); allowed points "
+                         "spread over an area") from None
+    heights = _linear_on_nodes(tx, ty, tz, simplices, hx, hy, cols, rows)
+    rim = np.isnan(heights)
+    if np.any(rim):  # none with the images around the scan; kept for a cloud thinner than the margin
+        j, i = np.nonzero(rim)
+        heights[rim] = tz[cKDTree(np.column_stack([tx, ty])).query(np.column_stack([i * hx, j * hy]))[1]]
+    return heights
+
+
+def _linear_on_nodes(x: np.ndarray, y: np.ndarray, z: np.ndarray, simplices: np.ndarray, hx: float, hy: float,
+                     cols: int, rows: int, chunk: int = 1 << 18) -> np.ndarray:
+    """Linear interpolation of ``z`` on the triangles ``simplices`` (T, 3) at the grid nodes ``(i hx, j hy)``:
+    each triangle's barycentric weights at the nodes of its bounding box (:func:`_box_nodes`), kept where all
+    three are >= 0 (to round-off); NaN at a node no triangle covers. ``chunk`` triangles at a time."""
+    heights = np.full((rows, cols), np.nan)
+    for start in range(0, len(simplices), chunk):
+        tri = simplices[start:start + chunk]
+        t, i, j = _box_nodes(x[tri], y[tri], hx, hy, cols, rows)
+        corner = tri[t]  # (m, 3): the triangle of each (triangle, node) pair
+        ax, ay = x[corner[:, 0]], y[corner[:, 0]]
+        ux, uy = x[corner[:, 1]] - ax, y[corner[:, 1]] - ay
+        vx, vy = x[corner[:, 2]] - ax, y[corner[:, 2]] - ay
+        det = ux * vy - uy * vx
+        px, py = i * hx - ax, j * hy - ay
+        with np.errstate(divide="ignore", invalid="ignore"):
+            b, c = (px * vy - py * vx) / det, (ux * py - uy * px) / det
+        inside = (b >= -1e-9) & (c >= -1e-9) & (b + c <= 1 + 1e-9) & (det != 0)
+        value = (1 - b - c) * z[corner[:, 0]] + b * z[corner[:, 1]] + c * z[corner[:, 2]]
+        heights[j[inside], i[inside]] = value[inside]
+    return heights
+
+
+def _box_nodes(tx: np.ndarray, ty: np.ndarray, hx: float, hy: float, cols: int,
+               rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For triangles with corners ``tx``, ``ty`` (t, 3): every pair (triangle ``t``, grid node ``(i, j)``) of a
+    node of the grid ``(i hx, j hy)``, ``0 <= i < cols``, ``0 <= j < rows``, inside the triangle's bounding box."""
+    i0 = np.maximum(np.ceil(tx.min(axis=1) / hx - 1e-9), 0).astype(np.int64)
+    i1 = np.minimum(np.floor(tx.max(axis=1) / hx + 1e-9), cols - 1).astype(np.int64)
+    j0 = np.maximum(np.ceil(ty.min(axis=1) / hy - 1e-9), 0).astype(np.int64)
+    j1 = np.minimum(np.floor(ty.max(axis=1) / hy + 1e-9), rows - 1).astype(np.int64)
+    ni, nj = np.maximum(i1 - i0 + 1, 0), np.maximum(j1 - j0 + 1, 0)
+    count = ni * nj
+    t = np.repeat(np.arange(len(tx)), count)
+    k = np.arange(t.size) - np.repeat(np.cumsum(count) - count, count)  # the node's place in its box
+    return t, i0[t] + k % np.maximum(ni[t], 1), j0[t] + k // np.maximum(ni[t], 1)
+
+
+def _periodic_images(x: np.ndarray, y: np.ndarray, z: np.ndarray, period_x: float, period_y: float,
+                     margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The points and their periodic images (shifted by a period in x, y or both) within ``margin`` of the
+    period cell ``[0, period_x] x [0, period_y]``: triangulated together, the cell has no hull rim, and the
+    seam between the scan's far and near edges is bridged as the periodic resampling's wrap cell is."""
+    xs, ys, zs = [], [], []
+    for i in (-1, 0, 1):
+        for j in (-1, 0, 1):
+            X, Y = x + i * period_x, y + j * period_y
+            keep = (X >= -margin) & (X <= period_x + margin) & (Y >= -margin) & (Y <= period_y + margin)
+            xs.append(X[keep])
+            ys.append(Y[keep])
+            zs.append(z[keep])
+    return np.concatenate(xs), np.concatenate(ys), np.concatenate(zs)
+
+
+def _cloud_grid_shape(x: np.ndarray, y: np.ndarray, period_x: float, period_y: float) -> tuple[int, int]:
+    """Samples ``(cols, rows)`` of a cloud's grid: one per mean point spacing ``sqrt(period_x period_y / N)``,
+    no more than the distinct x (y) coordinates (a raster: its own columns and rows), at least 2 and at most
+    :data:`MAX_MAP_SAMPLES` in all."""
+    # the aspect, not the spacing itself, which underflows for a scan in 1e-300 units; clamped: 2 samples beyond
+    aspect = min(max(period_x / period_y, 1e-12), 1e12)
+    cols = max(2, math.ceil(min(float(np.unique(x).size), math.sqrt(x.size * aspect)) - 1e-9))
+    rows = max(2, math.ceil(min(float(np.unique(y).size), math.sqrt(x.size / aspect)) - 1e-9))
+    return min(cols, MAX_MAP_SAMPLES // rows), rows
+
+
+def load_point_cloud(path: str | Path, unit: float, xy_unit: float) -> CloudGrid:
+    """A point-cloud file (:func:`read_point_cloud`) with x, y in ``xy_unit`` and z in ``unit`` (m per file
+    unit each), on its detrended grid (:func:`grid_point_cloud`)."""
+    return grid_point_cloud(read_point_cloud(path) * np.array([xy_unit, xy_unit, unit]))
+
+
+def point_cloud_heights(path: str | Path, unit: float, xy_unit: float, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Heights ``(nx, ny)`` [x, y] (m) of a point-cloud file at the plate nodes ``x`` (nx,), ``y`` (ny,): its
+    detrended grid (:func:`load_point_cloud`), the scan's smallest x, y at the plate's origin, taken as one
+    period of the face and resampled like a gridded map (:func:`resample_periodic`: bilinear, wrapped, mean 0)."""
+    grid = load_point_cloud(path, unit, xy_unit)
+    return resample_periodic(grid.heights, grid.period_x, grid.period_y, x, y)
 
 
 # --- a pack on rough faces -------------------------------------------------------------------------------

@@ -205,6 +205,8 @@ def surface_faces(case: Case) -> tuple[np.ndarray, np.ndarray]:
     x, y = np.linspace(0.0, lx, cells + 1), np.linspace(0.0, ly, cells + 1)
 
     def measured(path: str) -> np.ndarray:
+        if s.format == "points":  # a scan's scattered points: detrended, gridded, then resampled like a map
+            return surfaces.point_cloud_heights(path, s.unit, s.xy_unit, x, y)
         grid = surfaces.read_height_map(path) * s.unit
         rows, cols = grid.shape
         span = (lx, ly) if s.spacing is None else (cols * s.spacing, rows * s.spacing)
