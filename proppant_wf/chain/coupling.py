@@ -81,6 +81,7 @@ from proppant_wf.workflow.workspace import StageRecord, Workspace, atomic_save_n
 KERNEL_OUTPUT = "kernel.npz"
 ROCK_OUTPUT = "coupling.npz"
 HISTORY_OUTPUT = "history.npz"
+INITIAL_FACES_OUTPUT = "initial_faces.npz"  # the run's faces before any load (workflow/pipeline.py writes it)
 GRID_OUTPUT = "plate_grid.npz"  # rough faces: the plate height grids an inner DEM stage ran with
 OUTPUTS = ("dem.npz", "restart.bin", ROCK_OUTPUT, HISTORY_OUTPUT)
 PLATES = ("top", "bottom")
@@ -160,8 +161,6 @@ def run_faces(inner: Workspace) -> RoughFaces | None:
     """The rough faces of the run that owns the coupling's cache ``inner`` (its ``initial_faces.npz``, which the
     pipeline writes before any DEM step: the case's ``surface:`` and the ``plate_faces`` hooks); None when the
     faces are flat or the run has no such file."""
-    from proppant_wf.results.summary import INITIAL_FACES_OUTPUT  # summary imports this module
-
     path = inner.root.parent / INITIAL_FACES_OUTPUT
     if not path.is_file():
         return None

@@ -54,7 +54,7 @@ SI_UNITS = {"closure_pressure": "Pa", "aperture": "m", "initial_aperture": "m", 
             "plastic_volume": "m3"}
 
 #: The run directory's file of the faces before any load (workflow/pipeline.py writes it; flat: zeros).
-INITIAL_FACES_OUTPUT = "initial_faces.npz"
+INITIAL_FACES_OUTPUT = coupling_stage.INITIAL_FACES_OUTPUT
 INITIAL_ROUGHNESS = tuple(f"initial_{key}_{plate}" for plate in coupling_stage.PLATES for key in ("rp", "rv", "ra"))
 SI_UNITS |= dict.fromkeys(INITIAL_ROUGHNESS, "m")
 
