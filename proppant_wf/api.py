@@ -20,7 +20,6 @@ if TYPE_CHECKING:
     from proppant_wf.models.prediction import Prediction
     from proppant_wf.workflow.record import RunResult
 
-DIAGNOSE_KEYS = ("mechanism", "parameters", "rmse_before", "rmse_after", "delta_bic", "lrt_p", "warranted")
 
 
 def load_case(source: Case | str | os.PathLike[str] | Mapping[str, Any]) -> Case:
@@ -139,16 +138,13 @@ def diagnose(study: Study | str | os.PathLike[str], *, fidelity: str = "fast",
     study = _study(study)
     runs_dir, max_runs = _chain_options(fidelity, runs, max_solver_runs)
     result = diagnose_mod.diagnose(study)
-    out: dict[str, Any] = {"fidelity": fidelity, "ranking": [{k: r[k] for k in DIAGNOSE_KEYS}
-                                                             for r in result["ranking"]],
-                           "verdict": result["verdict"], "ambiguous": result["ambiguous"],
-                           "message": result["message"]}
+    confirmed = None
     if fidelity == "full":
         from proppant_wf.evidence import full
         from proppant_wf.workflow.pipeline import Progress
 
-        out["full"] = full.diagnose_full(study, result, max_runs, runs_dir, Progress(quiet=quiet))
-    return out
+        confirmed = full.diagnose_full(study, result, max_runs, runs_dir, Progress(quiet=quiet))
+    return diagnose_mod.to_json(result, fidelity, confirmed)
 
 
 def calibrate(study: Study | str | os.PathLike[str], add: str, *, write: bool = True,

@@ -238,12 +238,7 @@ def _evidence(args) -> int:
         if fidelity == "full":
             full_result = full.diagnose_full(study, result, max_runs, args.runs, progress)
         if args.json:
-            keys = ("mechanism", "parameters", "rmse_before", "rmse_after", "delta_bic", "lrt_p", "warranted")
-            out = {"fidelity": fidelity, "ranking": [{k: r[k] for k in keys} for r in result["ranking"]],
-                   "verdict": result["verdict"], "ambiguous": result["ambiguous"], "message": result["message"]}
-            if full_result is not None:
-                out["full"] = full_result
-            print(strict_json(out))
+            print(strict_json(diagnose.to_json(result, fidelity, full_result)))
         else:
             print(diagnose.format_text(result))
             if full_result is not None:
@@ -303,20 +298,26 @@ def _sweep(args) -> int:
         swept = [f for f in s.points[0].values if f != "series"] if s.points else []
         files = executors.write_collection(rows, root, swept)
         print(f"{len(rows)} rows from {len({r['point'] for r in rows})} points: " + ", ".join(str(f) for f in files))
+        if changed := sum(st.state == "changed" for st in states):  # their results are of the case before
+            print(f"left out {changed} points whose case changed since they ran (pwf sweep runs them again)")
         return 0
-    again = {"failed", "cancelled", "timeout"} | (set() if args.resubmit_failed else {"pending"})
+    again = executors.AGAIN | (set() if args.resubmit_failed else {"pending"})
     chosen = [d for d, st in zip(dirs, states, strict=True) if st.state in again]
+    changed = sum(st.state == "changed" for st in states)
+    rerun = (f"; {changed} rerun because {'its case' if changed == 1 else 'their cases'} changed (the old "
+             f"results are in points/<point>/previous/)") if changed else ""
     if args.executor == "pbs":
         script = executors.PbsScript(s.settings.get("pbs")).render(root, chosen)
-        print(f"wrote the PBS array script for {len(chosen)} points: qsub {script}")
+        print(f"wrote the PBS array script for {len(chosen)} points: qsub {script}{rerun}")
         return 0
     if args.executor == "slurm":
         job = executors.SlurmExecutor(s.settings.get("slurm")).submit(root, chosen)
-        print(f"submitted {len(chosen)} points as Slurm job array {job}")
+        print(f"submitted {len(chosen)} points as Slurm job array {job}{rerun}")
         return 0
     codes = executors.LocalExecutor(jobs).submit(chosen)
     failed = sum(1 for c in codes if c != 0)
-    print(f"{len(chosen) - failed} of {len(chosen)} points done; {failed} failed (pwf status shows their logs)")
+    print(f"{len(chosen) - failed} of {len(chosen)} points done; {failed} failed (pwf status shows their logs)"
+          f"{rerun}")
     return 1 if failed else 0
 
 

@@ -111,6 +111,20 @@ def discriminating_measurement(study: Study, fit_a, fit_b) -> dict[str, Any]:
     return best
 
 
+JSON_KEYS = ("mechanism", "parameters", "flags", "rmse_before", "rmse_after", "delta_bic", "lrt_p", "warranted")
+
+
+def to_json(result: dict[str, Any], fidelity: str = "fast", full: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What ``pwf diagnose --json`` prints: the ranking with each candidate's fit flags (``flags``: parameter ->
+    ``at its upper bound`` / ``not identified: ...``, the words the text shows), the verdict and, with
+    ``--fidelity full``, the chain's confirmation (``full``)."""
+    out = {"fidelity": fidelity, "ranking": [{k: r[k] for k in JSON_KEYS} for r in result["ranking"]],
+           "verdict": result["verdict"], "ambiguous": result["ambiguous"], "message": result["message"]}
+    if full is not None:
+        out["full"] = full
+    return out
+
+
 def format_text(result: dict[str, Any]) -> str:
     lines = [f"{'mechanism':12s} {'dBIC':>9s} {'LRT p':>9s} {'rmse before':>12s} {'rmse after':>11s}  parameters"]
     for r in result["ranking"]:

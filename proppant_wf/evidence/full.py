@@ -17,9 +17,11 @@ model is left out of the chain's case and
 reported as "not in the solver chain yet - fast model only"; ``conductivity_scale`` (a factor on the fast
 model's Kozeny-Carman) is not applied to the lattice-Boltzmann flow, and says so.
 
-Cost: one *solver run* is one closure pressure of one series' case (a DEM step, coupled to the FE plates when
-the case says so, and its flow solve). A request that needs more than ``max_runs`` of them
-(``DEFAULT_MAX_RUNS``; ``--max-solver-runs``) is refused before anything runs.
+Cost: one *solver run* is one DEM step of one series' case (coupled to the FE plates when the case says so,
+and its flow solve): one per closure pressure, and, where a mechanism of the model acts on time at pressure in
+the chain (creep) and the series has measured times at pressure (the case's ``hold:``), one more per closure
+pressure and time. A request that needs more than ``max_runs`` of them (``DEFAULT_MAX_RUNS``;
+``--max-solver-runs``) is refused before anything runs.
 """
 
 from __future__ import annotations
@@ -36,15 +38,18 @@ import numpy as np
 from proppant_wf import case as case_mod
 from proppant_wf import mechanisms as mech_mod
 from proppant_wf.case import Case, CaseError, materials, units
-from proppant_wf.evidence.calibrate import series_mechanisms, series_residuals
+from proppant_wf.evidence.calibrate import model_state, series_mechanisms, series_residuals
 from proppant_wf.evidence.diagnose import BIC_THRESHOLD
 from proppant_wf.evidence.measurements import Series, Study, StudyError
+from proppant_wf.mechanisms import hooks
 from proppant_wf.models.prediction import Prediction
 from proppant_wf.results.summary import RunSummary, summarize
 from proppant_wf.workflow import pipeline
 
 DEFAULT_MAX_RUNS = 12
 MAX_RUNS_LIMIT = 10_000
+#: A model as the chain gets it: ``(mechanisms {name: params}, free scales {name: value})``.
+Model = tuple[dict[str, dict[str, float]], dict[str, float]]
 
 # why a built-in is not in the chain yet (a plugin without chain hooks gets the generic line)
 NOT_IN_CHAIN_WHY: dict[str, str] = {}  # every built-in is in the chain now
@@ -64,20 +69,53 @@ def run_pressures(series: Series) -> list[float]:
     return sorted({float(p) for p in series.data.pressure})
 
 
-def count_runs(study: Study, variants: int = 1) -> int:
-    """Solver runs (closure pressures x series x model variants) a full-fidelity request needs."""
-    return variants * sum(len(run_pressures(s)) for s in study.series)
+def series_steps(series: Series, model: Model, index: int = 0) -> tuple[int, int]:
+    """(closure pressures, DEM steps at each) the chain runs for ``series`` under ``model``: each pressure is
+    loaded, then held again at each of the series' times at pressure when a mechanism in the chain acts on
+    them (``hold_material``: creep), as ``pipeline.run`` does (``dem-<p>-t<k>``)."""
+    case, info = chain_case(series, *model, index)
+    held = case.hold and mech_mod.chain_plan(case, "refuse", info["mechanisms"]).at(hooks.HOLD)
+    return len(case.closure_pressures), 1 + len(case.hold) if held else 1
 
 
-def check_budget(study: Study, variants: int, max_runs: int, command: str) -> int:
-    """Refuse (one line, :class:`StudyError`) a request of more than ``max_runs`` solver runs."""
+def _models(study: Study, variants: int | list[Model]) -> list[Model]:
+    """The models of a request: given, or ``variants`` times the study's current one."""
+    if isinstance(variants, int):
+        mechs, scales, _ = model_state(study)
+        return [(mechs, scales)] * variants
+    return list(variants)
+
+
+def _steps(study: Study, models: list[Model]) -> list[list[tuple[int, int]]]:
+    """:func:`series_steps` of every series (inner) under every model (outer)."""
+    return [[series_steps(s, m, i) for i, s in enumerate(study.series)] for m in models]
+
+
+def count_runs(study: Study, variants: int | list[Model] = 1) -> int:
+    """Solver runs (DEM steps, holds included, x series x models) a full-fidelity request needs; ``variants``:
+    the models (default: the study's current one), or how many times the current one."""
+    return sum(p * k for per_model in _steps(study, _models(study, variants)) for p, k in per_model)
+
+
+def check_budget(study: Study, variants: int | list[Model], max_runs: int, command: str) -> int:
+    """Refuse (one line, :class:`StudyError`) a request of more than ``max_runs`` solver runs; return the count
+    (``variants`` as :func:`count_runs` takes it)."""
     if isinstance(max_runs, bool) or not isinstance(max_runs, int) or not 1 <= max_runs <= MAX_RUNS_LIMIT:
         raise StudyError(f"--max-solver-runs: {max_runs!r} is out of range; allowed integers 1 to {MAX_RUNS_LIMIT}")
-    need = count_runs(study, variants)
+    steps = _steps(study, _models(study, variants))
+    need = sum(p * k for per_model in steps for p, k in per_model)
     if need > max_runs:
-        per = " + ".join(f"{len(run_pressures(s))}" for s in study.series)
-        what = f"{variants} model variants x ({per})" if variants > 1 else per
-        raise StudyError(f"--fidelity full: {command} needs {need} solver runs ({what} closure pressures of "
+        terms = [" + ".join(f"{p}x{k}" if k > 1 else f"{p}" for p, k in per_model) for per_model in steps]
+        if len(steps) == 1:
+            what = terms[0]
+        elif len(set(terms)) == 1:
+            what = f"{len(steps)} model variants x ({terms[0]})"
+        else:  # a variant that holds (creep) runs more steps than one that does not
+            what = f"{len(steps)} model variants: " + " + ".join(f"({t})" for t in terms)
+        held = any(k > 1 for per_model in steps for _, k in per_model)
+        unit = "closure steps (PxK: P pressures, each loaded and then held at K-1 times)" if held else \
+            "closure pressures"
+        raise StudyError(f"--fidelity full: {command} needs {need} solver runs ({what} {unit} of "
                          f"{len(study.series)} series); the limit is {max_runs} (raise it with --max-solver-runs, "
                          f"up to {MAX_RUNS_LIMIT})")
     return need
@@ -162,7 +200,7 @@ def chain_case(series: Series, mechs: dict[str, dict[str, float]], scales: dict[
             missing.append(not_in_chain_line(mech.name))
             continue
         refusal = _chain_refusal(case, mech, params)
-        if refusal is not None:  # in the chain, but not on this series' case (rough faces on coupled plates)
+        if refusal is not None:  # in the chain, but not on this series' case (plasticity between rigid plates)
             missing.append(f"{mech.name}: not run through the chain for this series — {refusal}")
             continue
         chained.append((mech, params))
@@ -319,7 +357,8 @@ def diagnose_full(study: Study, fast_result: dict[str, Any], max_runs: int = DEF
     else:
         chosen = [fast_result["ranking"][0]["mechanism"]] if fast_result["ranking"] else []
     in_chain = [c for c in chosen if mech_mod.in_solver_chain(mech_mod.get(c))]
-    need = check_budget(study, 1 + len(in_chain), max_runs, "diagnose")
+    models = [(before.mechanisms, before.scales)] + [(fits[c].mechanisms, fits[c].scales) for c in in_chain]
+    need = check_budget(study, models, max_runs, "diagnose")
     predictor = ChainPredictor(study, runs, progress)
     base = evaluate(study, before.mechanisms, before.scales, predictor)
     candidates = []

@@ -4,6 +4,7 @@ Layout of a sweep directory::
 
     <root>/sweep.json            the expanded points
     <root>/points/<name>/case.yaml, task.log, status.json, run/   (run/ is a normal pwf run directory)
+    <root>/points/<name>/previous/<hash12>/   a result of the case the point had before (hpc/task.set_aside)
     <root>/stages/               the stage store all points share (run/stages/* link into it)
 """
 
@@ -25,7 +26,7 @@ import numpy as np
 import yaml
 
 from proppant_wf.case import CaseError
-from proppant_wf.hpc import batch
+from proppant_wf.hpc import batch, task
 from proppant_wf.hpc.sweep import Sweep
 from proppant_wf.hpc.task import run_task
 from proppant_wf.workflow.workspace import atomic_write_text
@@ -36,18 +37,21 @@ TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
 @dataclass(frozen=True)
 class PointState:
     name: str
-    state: str  # done | failed | pending
+    state: str  # done | failed | changed (finished, but for another case than case.yaml's) | pending
     returncode: int | None
     log_tail: str
 
 
 def prepare(sweep: Sweep, root: Path) -> list[Path]:
-    """Write each point's case file (unchanged files are left alone, so finished runs stay valid)."""
+    """Write each point's case file (unchanged files are left alone, so finished runs stay valid).
+
+    A changed case file makes the point's status one of another case (:func:`state`: ``changed``)."""
     root.mkdir(parents=True, exist_ok=True)
     dirs = []
     for point in sweep.points:
         d = root / "points" / point.name
         d.mkdir(parents=True, exist_ok=True)
+        _hash_old_status(d)
         text = yaml.safe_dump(point.case_data, sort_keys=False)
         case_file = d / "case.yaml"
         if not case_file.exists() or case_file.read_text() != text:
@@ -59,20 +63,37 @@ def prepare(sweep: Sweep, root: Path) -> list[Path]:
     return dirs
 
 
+def _hash_old_status(point_dir: Path) -> None:
+    """Give a status written before statuses recorded their case the case beside it (what was assumed then),
+    before a changed case file replaces that."""
+    status = task.read_status(point_dir)
+    if status is None or "case_hash" in status or not (point_dir / "case.yaml").exists():
+        return
+    atomic_write_text(point_dir / task.STATUS, json.dumps(status | {"case_hash": task.case_hash(point_dir),
+                                                                    "case": task.read_case(point_dir)}))
+
+
 def task_command(point_dir: Path) -> list[str]:
     """The one command every executor launches for a point."""
     return [sys.executable, "-m", "proppant_wf.hpc.task", str(point_dir)]
 
 
 def state(point_dir: Path, tail_lines: int = 5) -> PointState:
-    """A point's state from its files: done, failed (with the log's last lines) or pending."""
-    status = point_dir / "status.json"
+    """A point's state from its files: done, failed (with the log's last lines), changed (its status is of
+    another case than its ``case.yaml``: to run again) or pending."""
+    status = task.read_status(point_dir)
     log = point_dir / "task.log"
     tail = "\n".join(log.read_text(errors="replace").splitlines()[-tail_lines:]) if log.exists() else ""
-    if not status.exists():
+    if status is None:
         return PointState(point_dir.name, "pending", None, tail)
-    rc = json.loads(status.read_text())["returncode"]
+    rc = status["returncode"]
+    if status.get("case_hash") != task.case_hash(point_dir):
+        return PointState(point_dir.name, "changed", rc, tail)
     return PointState(point_dir.name, "done" if rc == 0 else "failed", rc, tail)
+
+
+#: States that ``pwf sweep`` runs again (``--resubmit-failed``: these only; otherwise the pending ones too).
+AGAIN = frozenset({"failed", "cancelled", "timeout", "changed"})
 
 
 class LocalExecutor:
@@ -87,12 +108,14 @@ class LocalExecutor:
 
 
 def collect(root: Path) -> list[dict[str, object]]:
-    """One row per (point, closure pressure): the swept values, then the run's results.csv columns."""
+    """One row per (point, closure pressure): the swept values, then the run's results.csv columns.
+
+    A point whose result is of another case than its current one (``changed``) gives none."""
     meta = json.loads((root / "sweep.json").read_text())
     rows: list[dict[str, object]] = []
     for point in meta["points"]:
         results = root / "points" / point["name"] / "run" / "results.csv"
-        if not results.exists():
+        if not results.exists() or state(results.parent.parent).state == "changed":
             continue
         for row in csv.DictReader(io.StringIO(results.read_text())):
             rows.append({"point": point["name"], **point["values"], **row})
@@ -170,7 +193,7 @@ class SlurmExecutor(BatchScript):
         """Submit the points (all, or e.g. only the failed ones) as one array; return the job id."""
         only = list(point_dirs)
         for d in only:
-            (d / "status.json").unlink(missing_ok=True)
+            task.set_aside(d)
         script = self.render(root, only)
         cmd = ["sbatch", "--parsable"] + (["--hold"] if hold else []) + [str(script)]
         out = subprocess.run(cmd, capture_output=True, text=True, check=False)

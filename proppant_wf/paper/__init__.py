@@ -21,8 +21,6 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
 from proppant_wf.case import from_dict
 from proppant_wf.errors import CaseError
 from proppant_wf.hpc import executors, sweep
@@ -84,12 +82,11 @@ def run_figure(name: str, scale: str = "reduced", executor: str = "local", jobs:
     fig = figure(name)
     s = load_sweep(fig, scale, contact_model)
     root = out or Path("runs") / s.name
-    _forget_changed(s, root)
     dirs = executors.prepare(s, root)
     view = executors.SlurmExecutor.point_states(root)
     states = [executors.combined_state(d, view.get(d.name)) for d in dirs]
-    todo = [d for d, st in zip(dirs, states, strict=True) if st.state in {"pending", "failed", "cancelled",
-                                                                          "timeout"}]
+    # a point whose case changed (an edited scale) runs again; its old result goes to previous/ (hpc/task.py)
+    todo = [d for d, st in zip(dirs, states, strict=True) if st.state in executors.AGAIN | {"pending"}]
     run = FigureRun(fig.name, root, len(dirs), len(dirs) - len(todo))
     if todo and executor == "slurm":
         run.submitted = executors.SlurmExecutor(s.settings.get("slurm")).submit(root, todo)
@@ -115,17 +112,6 @@ def run_figure(name: str, scale: str = "reduced", executor: str = "local", jobs:
         atomic_write_text(checks_path, json.dumps([_check_json(c) for c in run.checks], indent=1))
         run.files.append(checks_path)
     return run
-
-
-def _forget_changed(s: sweep.Sweep, root: Path) -> None:
-    """A point whose case changed since it ran (an edited scale) is run again: its old status is dropped
-    (its folder keeps its name; the stage cache redoes only the stages whose inputs changed)."""
-    for point in s.points:
-        d = root / "points" / point.name
-        case_file, status = d / "case.yaml", d / "status.json"
-        if status.exists() and case_file.exists() and \
-                case_file.read_text() != yaml.safe_dump(point.case_data, sort_keys=False):
-            status.unlink()
 
 
 def _check_json(c: Check) -> dict[str, object]:

@@ -13,12 +13,17 @@ in ``<run>/vtk/``, lengths in m in the DEM's frame (the grains' frame), stresses
   lattice-Boltzmann solve, ``velocity`` and ``speed`` (m/s) of the flow driven along x (``velocity_along_y``,
   ``speed_along_y``: along y), scaled to a pressure gradient of :data:`REFERENCE_GRADIENT` (Stokes flow is
   linear; the LB's own gradient differs from pressure to pressure);
-- ``run.pvd``: the collection, one time step per DEM step with the closure pressure in MPa as its time
-  (the seating step at the seating pressure) and the parts grains (0), plates (1) and pore space (2).
+- ``run.pvd``: the collection, one time step per DEM step (:func:`frame_times`) with the parts grains (0),
+  plates (1) and pore space (2): the closure pressure in MPa as its time (the seating step at the seating
+  pressure); in a run that holds each pressure in time (creep with ``hold:``, steps ``dem-<p>-t<k>``), whose
+  frames share pressures, the frame's index instead (0 the seating step, then each pressure's loading and its
+  holds in order). A comment before each frame's entries names it (``p1-t2: 20.7 MPa, 50 h at pressure``), and
+  the grains carry ``closure_pressure`` (Pa) and ``hold_time`` (s at that pressure) as field data.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -44,11 +49,17 @@ GRAY_FRACTION = "solid_fraction.npy"  # a flow stage's partial solid fractions, 
 class Frame:
     """The files of one DEM step (a closure pressure or the seating step)."""
 
-    tag: str  # "seating", "p1", "p2", ...
+    tag: str  # "seating", "p1", "p1-t1" (a hold time's step), "p2", ...
     pressure: float  # Pa
     grains: Path
     plates: Path
     pore: Path | None  # no flow stage at this step: None
+    hold_time: float = 0.0  # s at this closure pressure (0: the loading step)
+
+    def describe(self) -> str:
+        """The frame in words: ``p1-t2: 20.7 MPa, 50 h at pressure``."""
+        held = f", {self.hold_time / 3600.0:.6g} h at pressure" if self.hold_time else ""
+        return f"{self.tag}: {self.pressure / 1e6:.6g} MPa{held}"
 
     def files(self) -> dict[str, Path]:
         """The parts this step has, by name."""
@@ -79,7 +90,8 @@ def write_vtk(folder: Path, result: RunResult) -> list[Frame]:
         with np.load(record.path("dem.npz")) as d:
             dem = {k: d[k] for k in d.files}
         stresses = grain_sets.grain_set(record.path("dem.npz"), result.case)
-        save(grains_polydata(dem, stresses.stress, stresses.octahedral_shear_stress, pack_grains),
+        hold_time = float(record.info.get("hold_time", 0.0))  # a held step's (pipeline's DemStep)
+        save(grains_polydata(dem, stresses.stress, stresses.octahedral_shear_stress, pack_grains, hold_time),
              folder / f"grains_{tag}.vtp")
         if result.coupled:
             with np.load(record.path(coupling_stage.ROCK_OUTPUT)) as c:
@@ -93,7 +105,7 @@ def write_vtk(folder: Path, result: RunResult) -> list[Frame]:
             pore = folder / f"pore_{tag}.vti"
             save(pore_image(flows[tag].directory, dem, result.case.flow.fit_voxel), pore)
         frames.append(Frame(tag, float(dem["closure_pressure"]), folder / f"grains_{tag}.vtp",
-                            folder / f"plates_{tag}.vtu", pore))
+                            folder / f"plates_{tag}.vtu", pore, hold_time))
     atomic_write_text(folder / PVD, pvd_text(frames, folder))
     return frames
 
@@ -119,8 +131,8 @@ def contact_load(grain_id: np.ndarray, dem: dict[str, np.ndarray]) -> np.ndarray
     return 0.5 * load
 
 
-def grains_polydata(dem: dict[str, np.ndarray], stress: np.ndarray, stress_oct: np.ndarray, pack_grains: int
-                    ) -> Any:
+def grains_polydata(dem: dict[str, np.ndarray], stress: np.ndarray, stress_oct: np.ndarray, pack_grains: int,
+                    hold_time: float = 0.0) -> Any:
     """The grains of one DEM step as a pyvista point cloud (module docstring for the arrays)."""
     import pyvista as pv
 
@@ -135,6 +147,7 @@ def grains_polydata(dem: dict[str, np.ndarray], stress: np.ndarray, stress_oct: 
     # the pack's grains have the ids 1..N; crushing gives each fragment a new id above them
     cloud.point_data["fragment"] = (ids > pack_grains).astype(np.uint8)
     cloud.field_data["closure_pressure"] = np.array([float(dem["closure_pressure"])])
+    cloud.field_data["hold_time"] = np.array([float(hold_time)])
     return cloud
 
 
@@ -266,13 +279,25 @@ def pore_image(flow_dir: Path, dem: dict[str, np.ndarray], fitted: bool) -> Any:
     return image
 
 
+def frame_times(frames: list[Frame]) -> list[float]:
+    """The time of each frame in ``run.pvd``, distinct and increasing: the closure pressure in MPa while the
+    pressures increase from frame to frame, else (the hold frames of a creep run share their pressure) the
+    frame's index."""
+    pressures = [f.pressure / 1e6 for f in frames]
+    if all(f"{b:.12g}" != f"{a:.12g}" and b > a for a, b in itertools.pairwise(pressures)):  # as written
+        return pressures
+    return [float(i) for i in range(len(frames))]
+
+
 def pvd_text(frames: list[Frame], folder: Path) -> str:
-    """The ParaView collection: each frame's parts at its closure pressure (MPa) as the time."""
+    """The ParaView collection: each frame's parts at its time (:func:`frame_times`), after a comment that
+    names the frame."""
     lines = ['<?xml version="1.0"?>',
              '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">', "  <Collection>"]
-    for frame in frames:
+    for frame, time in zip(frames, frame_times(frames), strict=True):
+        lines.append(f"    <!-- {frame.describe().replace('--', '- -')} -->")  # "--" may not be in a comment
         for part, path in frame.files().items():
-            lines.append(f'    <DataSet timestep="{frame.pressure / 1e6:.12g}" group="" '
+            lines.append(f'    <DataSet timestep="{time:.12g}" group="" '
                          f'part="{PARTS.index(part)}" name={quoteattr(part)} '
                          f'file={quoteattr(path.relative_to(folder).as_posix())}/>')
     lines += ["  </Collection>", "</VTKFile>"]
