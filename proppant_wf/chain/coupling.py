@@ -847,6 +847,35 @@ def _copy_failed_logs(inner: Workspace, directory: Path, since: float) -> None:
             shutil.copyfile(log_file, directory / name)
 
 
+def _relaxed_plates(plates, grains_now, rock_record: StageRecord, residual_prev, omega: float, st, k: int):
+    """The next iteration's plates: the rock side's answer relaxed (patches, or the height grids of rough faces);
+    with the new relaxation factor, residual and the grains on the plates."""
+    output = next_plates(rock_record.path(ROCK_OUTPUT))
+    output_grains = plate_grains(rock_record.path(ROCK_OUTPUT))
+    first, accelerate = (st.relaxation if k == 0 else omega), st.acceleration and k > 0
+    if isinstance(output, PlateGrids):
+        assert isinstance(plates, PlateGrids)
+        relaxed = relax_grids(plates, output, residual_prev, omega, first, accelerate)
+    else:
+        assert not isinstance(plates, PlateGrids)
+        relaxed = relax(plates, grains_now, output, output_grains, residual_prev, omega, first, accelerate)
+    return (*relaxed, output_grains)
+
+
+def _save_pressure(directory: Path, dem_record: StageRecord, rock_record: StageRecord, rows: list[dict[str, Any]],
+                   converged: bool, reason: str, st, pressure: float) -> None:
+    """The pressure's outputs: the last iteration's DEM state and plates, and the loop's history."""
+    for name in ("dem.npz", "restart.bin", GRID_OUTPUT):
+        if name == GRID_OUTPUT and not dem_record.path(name).is_file():
+            continue  # patch plates: their surface is in dem.npz
+        shutil.copyfile(dem_record.path(name), directory / name)
+    shutil.copyfile(rock_record.path(ROCK_OUTPUT), directory / ROCK_OUTPUT)
+    history = {key: np.array([r[key] for r in rows]) for key in rows[0]}
+    atomic_save_npz(directory / HISTORY_OUTPUT, **history, converged=np.bool_(converged), reason=np.array(reason),
+                    tolerance=np.float64(st.tolerance), max_iterations=np.int64(st.max_iterations),
+                    closure_pressure=np.float64(pressure))
+
+
 def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, tag: str, pressure: float,
                    previous: StageRecord | None, upstream: StageRecord, log: Callable[[str], None],
                    edits: str | None = None) -> dict[str, Any]:
@@ -910,27 +939,11 @@ def _pressure_loop(directory: Path, inner: Workspace, case: Case, pack: Pack, ta
             converged, reason = True, "tolerance"
             break
         chain = [dem_record, rock_record]
-        output = next_plates(rock_record.path(ROCK_OUTPUT))
-        output_grains = plate_grains(rock_record.path(ROCK_OUTPUT))
-        if isinstance(output, PlateGrids):
-            assert isinstance(plates, PlateGrids)
-            plates, omega, residual_prev = relax_grids(plates, output, residual_prev, omega,
-                                                       st.relaxation if k == 0 else omega, st.acceleration and k > 0)
-        else:
-            assert not isinstance(plates, PlateGrids)
-            plates, omega, residual_prev = relax(plates, grains_now, output, output_grains, residual_prev, omega,
-                                                 st.relaxation if k == 0 else omega, st.acceleration and k > 0)
-        grains_now, dem_prev = output_grains, dem_record.directory
+        plates, omega, residual_prev, grains_now = _relaxed_plates(plates, grains_now, rock_record, residual_prev,
+                                                                   omega, st, k)
+        dem_prev = dem_record.directory
     assert dem_record is not None and rock_record is not None
-    for name in ("dem.npz", "restart.bin", GRID_OUTPUT):
-        if name == GRID_OUTPUT and not dem_record.path(name).is_file():
-            continue  # patch plates: their surface is in dem.npz
-        shutil.copyfile(dem_record.path(name), directory / name)
-    shutil.copyfile(rock_record.path(ROCK_OUTPUT), directory / ROCK_OUTPUT)
-    history = {key: np.array([r[key] for r in rows]) for key in rows[0]}
-    atomic_save_npz(directory / HISTORY_OUTPUT, **history, converged=np.bool_(converged), reason=np.array(reason),
-                    tolerance=np.float64(st.tolerance), max_iterations=np.int64(st.max_iterations),
-                    closure_pressure=np.float64(pressure))
+    _save_pressure(directory, dem_record, rock_record, rows, converged, reason, st, pressure)
     final = rows[-1]
     info = dict(dem_record.info)
     info |= {"closure_pressure": pressure, "width": final["aperture"], "dem_width": info_d["width"],
