@@ -261,7 +261,8 @@ def test_the_chain_with_plasticity_embeds_more_than_the_elastic_chain(tmp_path, 
     with np.load(runs["weak"].seating.path(coupling.ROCK_OUTPUT)) as c:
         assert final >= float(c["top_plastic_volume"])  # carried over: plastic strain only accumulates
     header, row = (tmp_path / "weak" / "results.csv").read_text().splitlines()[:2]
-    assert header.endswith(",plastic_volume_m3") and float(row.split(",")[-1]) == pytest.approx(both, rel=1e-6)
+    column = header.split(",").index("plastic_volume_m3")
+    assert float(row.split(",")[column]) == pytest.approx(both, rel=1e-6)
     import pyvista
 
     plates = pyvista.read(tmp_path / "weak" / "vtk" / "plates_p1.vtu")
