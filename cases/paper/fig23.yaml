@@ -35,7 +35,8 @@ scales:
       closure_pressures: [6.9 MPa, 41.4 MPa]
       coupling: {enabled: false}
       flow: {backend: lbm, voxel: 0.06 mm}
-      mechanisms: {crushing: {strength: 50 MPa, weibull_modulus: 1000}}
+      # a 0.1 mm comminution limit (default 0.05 mm) shortens the cascades that CI pays for
+      mechanisms: {crushing: {strength: 50 MPa, weibull_modulus: 1000, min_fragment_radius: 0.1 mm}}
     grid: {rock.youngs_modulus: [1 GPa]}
     series: [sand_20_40, two_layers]
 slurm: {partition: batch, time: "08:00:00", memory: 32G, cpus: 4, account: myproject}

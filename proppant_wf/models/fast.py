@@ -225,13 +225,15 @@ def _monolayer_closure(d: np.ndarray, n_a: float, p: np.ndarray, e_star: np.ndar
         hertz_part = hertz.approach_coefficient(sizes[None, :] / 2.0) * e_star[:, None] ** (-2.0 / 3.0)
         return contact.series_force(gap, hertz_part, contact.wall_stiffness(sizes[None, :] / 2.0, apparent_modulus))
 
-    w = _illinois(lambda w: n_a * np.sum(weight * forces(w), axis=1) / d.size - p, lo, hi, 1e-11 * float(d.max()))
+    w = _illinois(lambda w: n_a * np.sum(weight * forces(w), axis=1) / d.size / p - 1.0, lo, hi,
+                  1e-11 * float(d.max()))
     return w, forces(w)[:, : d.size]
 
 
 def _illinois(excess, lo: np.ndarray, hi: np.ndarray, tolerance: float, steps: int = 60) -> np.ndarray:
-    """The root of ``excess`` (decreasing, > 0 at ``lo``, < 0 at ``hi``; arrays over the points) by the Illinois
-    regula falsi: a bracket like bisection's, closing superlinearly (~10 evaluations for bisection's 40)."""
+    """The root of ``excess`` (relative, decreasing, > 0 at ``lo``, < 0 at ``hi``; arrays over the points) by the
+    Illinois regula falsi: a bracket like bisection's, closing superlinearly. Done when the bracket is below
+    ``tolerance`` or the excess below 1e-10 (the closure stress balanced to 1e-10 of itself)."""
     f_lo, f_hi = excess(lo), excess(hi)
     side = np.zeros_like(lo)
     for _ in range(steps):
@@ -244,7 +246,7 @@ def _illinois(excess, lo: np.ndarray, hi: np.ndarray, tolerance: float, steps: i
         f_lo = np.where(right & (side > 0), 0.5 * f_lo, f_lo)
         f_hi = np.where(~right & (side < 0), 0.5 * f_hi, f_hi)
         side = np.where(right, 1.0, -1.0)
-        if np.all(hi - lo < tolerance):
+        if np.all((hi - lo < tolerance) | (np.abs(f) < 1e-10)):
             break
     return w
 
