@@ -225,7 +225,7 @@ TINY_VERDICTS = {
 @pytest.fixture(scope="module")
 def tiny_tables(tmp_path_factory):
     """Each figure of TINY_VERDICTS at its tiny scale through the real chain (LIGGGHTS, lbmpy; 20 points of a
-    2.4 mm pack between rigid plates, 1 pressure, fig23 two with crushing: about 8 min on 2 free cores):
+    2.4 mm pack between rigid plates, 1 pressure, fig23 two with crushing: about 5 min on 2 cores):
     (root, figure -> its SI records). ``PWF_PAPER_TINY_DIR`` keeps the runs in a folder of one's own (a rerun
     is then served from its cache)."""
     if shutil.which("liggghts") is None:
