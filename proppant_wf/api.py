@@ -87,27 +87,43 @@ def _study(study: Study | str | os.PathLike[str]) -> Study:
     return study if isinstance(study, Study) else load_study(study)
 
 
-def _chain_options(fidelity: str, runs: str | os.PathLike[str] | None, max_solver_runs: int | None
-                   ) -> tuple[Path | None, int]:
-    """The run cache and the solver-run budget of ``--fidelity full``; refuses them at ``fast`` as pwf does."""
+def _chain_options(fidelity: str, runs: str | os.PathLike[str] | None, max_solver_runs: int | None,
+                   allowed: tuple[str, ...] = ("fast", "corrected", "full")) -> tuple[Path | None, int]:
+    """The run cache and the solver-run budget of the chain's fidelities; refuses them at ``fast`` as pwf
+    does."""
     from proppant_wf.errors import CaseError
-    from proppant_wf.evidence import full
+    from proppant_wf.evidence import corrected, full
 
-    if fidelity not in ("fast", "full"):
-        raise CaseError(f"fidelity: {fidelity!r}; allowed: fast, full")
+    if fidelity not in allowed:
+        raise CaseError(f"fidelity: {fidelity!r}; allowed: {', '.join(allowed)}")
     if fidelity == "fast" and (runs is not None or max_solver_runs is not None):
-        raise CaseError(f"{'runs' if runs is not None else 'max_solver_runs'}: only with fidelity='full'")
-    return (None if runs is None else Path(runs)), (full.DEFAULT_MAX_RUNS if max_solver_runs is None
-                                                    else max_solver_runs)
+        raise CaseError(f"{'runs' if runs is not None else 'max_solver_runs'}: only with fidelity='corrected' "
+                        f"or 'full'")
+    default = full.DEFAULT_MAX_RUNS if fidelity == "full" else corrected.DEFAULT_MAX_RUNS
+    return (None if runs is None else Path(runs)), (default if max_solver_runs is None else max_solver_runs)
+
+
+def _corrected(study: Study, runs: Path | None, max_runs: int, pack_seeds: int | None, quiet: bool):
+    """The chain-corrected model of ``fidelity="corrected"``."""
+    from proppant_wf.evidence import corrected
+    from proppant_wf.evidence.full import check_max_runs
+    from proppant_wf.workflow.pipeline import Progress
+
+    check_max_runs(max_runs)
+    seeds = corrected.DEFAULT_PACK_SEEDS if pack_seeds is None else pack_seeds
+    return corrected.CorrectedModel(study, runs, Progress(quiet=quiet), max_runs, seeds)
 
 
 def compare(study: Study | str | os.PathLike[str], *, fidelity: str = "fast",
             runs: str | os.PathLike[str] | None = None, max_solver_runs: int | None = None,
-            report: str | os.PathLike[str] | None = None, quiet: bool = False) -> dict[str, Any]:
+            report: str | os.PathLike[str] | None = None, quiet: bool = False,
+            pack_seeds: int | None = None) -> dict[str, Any]:
     """The model against every measured series: the content of ``pwf compare --json`` (chi2, where it fails,
     per series the predictions in MPa, mm and mD*ft and the residuals in sigma). ``report``: also write the
     HTML report there (then ``"report"`` names it). ``fidelity="full"`` runs the solver chain through the
-    run cache ``runs`` (default ``<study dir>/runs``), refused beyond ``max_solver_runs`` (default 12)."""
+    run cache ``runs`` (default ``<study dir>/runs``), refused beyond ``max_solver_runs`` (default 12);
+    ``fidelity="corrected"`` the fast model corrected by chain runs (``pack_seeds`` draws per correction,
+    default 2; budget default 400), as ``pwf compare --fidelity corrected``."""
     from proppant_wf.evidence import calibrate as calibrate_mod
     from proppant_wf.evidence import compare as compare_mod
     from proppant_wf.evidence import report as report_mod
@@ -120,6 +136,10 @@ def compare(study: Study | str | os.PathLike[str], *, fidelity: str = "fast",
 
         full.check_budget(study, 1, max_runs, "compare")
         result = compare_mod.compare(study, predict=full.ChainPredictor(study, runs_dir, Progress(quiet=quiet)))
+    elif fidelity == "corrected":
+        from proppant_wf.evidence import corrected
+
+        result = corrected.compare(study, _corrected(study, runs_dir, max_runs, pack_seeds, quiet))
     else:
         result = compare_mod.compare(study)
     if report is not None:
@@ -129,7 +149,7 @@ def compare(study: Study | str | os.PathLike[str], *, fidelity: str = "fast",
 
 def diagnose(study: Study | str | os.PathLike[str], *, fidelity: str = "fast",
              runs: str | os.PathLike[str] | None = None, max_solver_runs: int | None = None,
-             quiet: bool = False) -> dict[str, Any]:
+             quiet: bool = False, pack_seeds: int | None = None) -> dict[str, Any]:
     """Which mechanism missing from the study's model the data ask for: the content of ``pwf diagnose
     --json`` (the ranking with Delta BIC and likelihood-ratio p, the verdict, an ambiguity with the
     measurement that would settle it, the message; ``"full"``: the solver chain's confirmation)."""
@@ -137,7 +157,12 @@ def diagnose(study: Study | str | os.PathLike[str], *, fidelity: str = "fast",
 
     study = _study(study)
     runs_dir, max_runs = _chain_options(fidelity, runs, max_solver_runs)
-    result = diagnose_mod.diagnose(study)
+    if fidelity == "corrected":
+        from proppant_wf.evidence import corrected
+
+        result = corrected.diagnose(study, _corrected(study, runs_dir, max_runs, pack_seeds, quiet))
+    else:
+        result = diagnose_mod.diagnose(study)
     confirmed = None
     if fidelity == "full":
         from proppant_wf.evidence import full
@@ -148,18 +173,31 @@ def diagnose(study: Study | str | os.PathLike[str], *, fidelity: str = "fast",
 
 
 def calibrate(study: Study | str | os.PathLike[str], add: str, *, write: bool = True,
-              report: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+              report: str | os.PathLike[str] | None = None, fidelity: str = "fast",
+              runs: str | os.PathLike[str] | None = None, max_solver_runs: int | None = None,
+              pack_seeds: int | None = None, quiet: bool = False) -> dict[str, Any]:
     """Add mechanism ``add`` to the study's model and refit, as ``pwf calibrate --add`` does: returns
     ``{"added", "entry", "ledger"}``, the new ledger entry (version, fitted parameters with intervals,
     reduced chi2, rmse) and the whole error ledger, which ``write`` appends to the study's ledger file.
-    ``report``: also write the HTML report of the refitted model there."""
+    ``report``: also write the HTML report of the refitted model there. ``fidelity="corrected"`` fits the
+    chain-corrected model (the options as :func:`compare` takes them)."""
     from proppant_wf.evidence import calibrate as calibrate_mod
     from proppant_wf.evidence import compare as compare_mod
     from proppant_wf.evidence import report as report_mod
 
     study = _study(study)
-    fitted, ledger = calibrate_mod.calibrate(study, add, write=write)
+    runs_dir, max_runs = _chain_options(fidelity, runs, max_solver_runs, ("fast", "corrected"))
+    model = None
+    if fidelity == "corrected":
+        from proppant_wf.evidence import corrected
+
+        model = _corrected(study, runs_dir, max_runs, pack_seeds, quiet)
+        fitted, ledger = corrected.calibrate_study(study, add, model, write=write)
+    else:
+        fitted, ledger = calibrate_mod.calibrate(study, add, write=write)
     if report is not None:
-        result = compare_mod.compare(study, fitted.mechanisms, fitted.scales)
+        result = compare_mod.compare(study, fitted.mechanisms, fitted.scales, predict=model)
+        if model is not None:
+            result |= {"fidelity": "corrected", "solver_chain": model.report()}
         report_mod.write(study, result, ledger, Path(report))
     return {"added": add, "entry": ledger[-1], "ledger": ledger}

@@ -64,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _runs_solvers(args: argparse.Namespace) -> bool:
     """Whether the command may start solvers (then SIGINT/SIGTERM must end them: see the module's text)."""
-    if args.command == "run" or getattr(args, "fidelity", "fast") == "full":
+    if args.command == "run" or getattr(args, "fidelity", "fast") in ("full", "corrected") \
+            or getattr(args, "made_by", "fast") == "chain":
         return True
     if args.command == "paper":
         return args.executor == "local"
@@ -111,27 +112,36 @@ def _add_evidence_commands(sub: argparse._SubParsersAction) -> None:
     diag_p = sub.add_parser("diagnose", help="rank the mechanisms missing from the model by evidence")
     diag_p.add_argument("study", type=Path)
     diag_p.add_argument("--json", action="store_true", help="print one JSON object")
-    for p in (cmp_p, diag_p):
-        p.add_argument("--fidelity", choices=("fast", "full"), default="fast",
-                       help="fast: the reduced-order model; full: the solver chain through its run cache "
-                            "(small studies; diagnose ranks with the fast model, then confirms on the chain)")
-        p.add_argument("--runs", type=Path, default=None, metavar="DIR",
-                       help="run cache of --fidelity full, one folder per series (default: <study dir>/runs)")
-        p.add_argument("--max-solver-runs", type=int, default=None, metavar="N",
-                       help="--fidelity full refuses a request of more solver runs (closure pressures x series "
-                            "x model variants) than this (default 12)")
-        p.add_argument("--quiet", action="store_true", help="no solver-chain progress lines")
-
     cal_p = sub.add_parser("calibrate", help="add a mechanism, refit, append to the study's error ledger")
     cal_p.add_argument("study", type=Path)
     cal_p.add_argument("--add", required=True, metavar="NAME", help="mechanism to add")
     cal_p.add_argument("--out", type=Path, default=None, help="report file (default: <study>.report.html)")
+    for p in (cmp_p, diag_p, cal_p):
+        p.add_argument("--fidelity", choices=("fast", "corrected", "full") if p is not cal_p else
+                       ("fast", "corrected"), default="fast",
+                       help="fast: the reduced-order model (a quick look); corrected: the fast model corrected "
+                            "by solver-chain runs, with their pack-draw spread as a discrepancy term; full: the "
+                            "solver chain itself (small studies; diagnose ranks with the fast model, then "
+                            "confirms on the chain)")
+        p.add_argument("--runs", type=Path, default=None, metavar="DIR",
+                       help="run cache of the chain, one folder per series (default: <study dir>/runs)")
+        p.add_argument("--max-solver-runs", type=int, default=None, metavar="N",
+                       help="refuse or stop beyond this many solver runs (closure steps x series x pack draws x "
+                            "models; default 12 at full, 400 at corrected)")
+        p.add_argument("--pack-seeds", type=int, default=None, metavar="N",
+                       help="--fidelity corrected: pack draws per correction (default 2; 1 gives no discrepancy "
+                            "term)")
+        p.add_argument("--quiet", action="store_true", help="no solver-chain progress lines")
 
-    syn_p = sub.add_parser("synth", help="write a study with a hidden effect (fast model + seeded noise)")
+    syn_p = sub.add_parser("synth", help="write a study with a hidden effect (fast model or solver chain + seeded "
+                                         "noise)")
     syn_p.add_argument("out", type=Path, help="directory for the study and its CSV files")
     syn_p.add_argument("--hidden", default=None, help="mechanism switched on (default: none)")
     syn_p.add_argument("--seed", type=int, default=0)
-    syn_p.add_argument("--design", choices=("default", "ambiguous"), default="default")
+    syn_p.add_argument("--design", choices=("default", "ambiguous", "chain"), default="default")
+    syn_p.add_argument("--made-by", choices=("fast", "chain"), default="fast",
+                       help="fast: the fast model makes the data; chain: the solver chain does (design chain: "
+                            "5 series on 4 x 4 mm rigid plates, about 3 min on 2 cores)")
     syn_p.add_argument("--name", default=None, help="study name")
 
 
@@ -209,50 +219,91 @@ def _subject(args: argparse.Namespace) -> Path:
     return args.out
 
 
+def _fidelity(args: argparse.Namespace, study) -> tuple[str, int | None, Any, Any]:
+    """(fidelity, solver-run budget, progress, the corrected model or None) of an evidence command; refuses
+    the chain's options at the fast fidelity, and a full-fidelity compare beyond its budget, before any run."""
+    from proppant_wf.evidence import corrected, full
+    from proppant_wf.workflow import pipeline
+
+    fidelity = getattr(args, "fidelity", "fast")
+    given = [f for f, v in (("--runs", getattr(args, "runs", None)),
+                            ("--max-solver-runs", getattr(args, "max_solver_runs", None)),
+                            ("--pack-seeds", getattr(args, "pack_seeds", None))) if v is not None]
+    if fidelity == "fast" and given:
+        raise CaseError(f"{given[0]}: only with --fidelity corrected or full")
+    if fidelity == "full" and "--pack-seeds" in given:
+        raise CaseError("--pack-seeds: only with --fidelity corrected")
+    if fidelity == "fast":
+        return fidelity, None, None, None
+    default = full.DEFAULT_MAX_RUNS if fidelity == "full" else corrected.DEFAULT_MAX_RUNS
+    max_runs = default if args.max_solver_runs is None else args.max_solver_runs
+    full.check_budget(study, 1, max_runs, args.command) if fidelity == "full" and args.command == "compare" \
+        else full.check_max_runs(max_runs)  # diagnose counts its model variants after the fast ranking
+    progress = pipeline.Progress(quiet=args.quiet)
+    if fidelity == "full":
+        return fidelity, max_runs, progress, None
+    seeds = corrected.DEFAULT_PACK_SEEDS if args.pack_seeds is None else args.pack_seeds
+    return fidelity, max_runs, progress, corrected.CorrectedModel(study, args.runs, progress, max_runs, seeds)
+
+
+def _diagnose(args, study, fidelity: str, max_runs, progress, model) -> int:
+    """``pwf diagnose`` at its fidelity: the ranking and verdict (text or JSON)."""
+    from proppant_wf.evidence import corrected, diagnose, full
+
+    if model is not None:
+        result = corrected.diagnose(study, model)
+    else:
+        result = diagnose.diagnose(study)
+    full_result = full.diagnose_full(study, result, max_runs, args.runs, progress) if fidelity == "full" else None
+    if args.json:
+        print(strict_json(diagnose.to_json(result, fidelity, full_result)))
+        return 0
+    print(diagnose.format_text(result))
+    if full_result is not None:
+        print("full model (solver chain): " + full_result["message"])
+        for line in full_result["before"]["fast_model_only"]:
+            print(f"  left out of the full model: {line}")
+    if model is not None:
+        rep = result["corrected"]
+        print(f"corrected model: {rep['solver_runs']} solver runs ({rep['solver_runs_counted']} counted of "
+              f"{rep['max_solver_runs']}), anchors: {'; '.join(rep['anchors'])}")
+        for line in rep["fast_model_only"]:
+            print(f"  left out of the chain: {line}")
+    return 0
+
+
 def _evidence(args) -> int:
-    from proppant_wf.evidence import calibrate, compare, diagnose, measurements, report, synth
+    from proppant_wf.evidence import calibrate, compare, corrected, measurements, report, synth
 
     if args.command == "synth":
         if args.name is not None and (not re.fullmatch(r"[A-Za-z0-9_.-]{1,60}", args.name) or not args.name.strip(".")):
             raise CaseError(f"--name: {show(args.name)} must be a file name of letters, digits, '_', '-' and '.'")
-        study = synth.make_study(args.out, args.hidden, seed=args.seed, kind=args.design, name=args.name)
+        from proppant_wf.workflow import pipeline
+
+        study = synth.make_study(args.out, args.hidden, seed=args.seed, kind=args.design, name=args.name,
+                                 made_by=args.made_by, progress=pipeline.Progress())
         print(study.path)
         return 0
     study = measurements.load_study(args.study)
-    fidelity = getattr(args, "fidelity", "fast")
-    if fidelity == "full":
-        from proppant_wf.evidence import full
-        from proppant_wf.workflow import pipeline
-
-        max_runs = full.DEFAULT_MAX_RUNS if args.max_solver_runs is None else args.max_solver_runs
-        progress = pipeline.Progress(quiet=args.quiet)
-        if args.command == "compare":
-            full.check_budget(study, 1, max_runs, "compare")  # refused before anything runs (diagnose counts
-            # its model variants after the fast ranking, before running any)
-    elif getattr(args, "runs", None) is not None or getattr(args, "max_solver_runs", None) is not None:
-        flag = "--runs" if args.runs is not None else "--max-solver-runs"
-        raise CaseError(f"{flag}: only with --fidelity full")
+    fidelity, max_runs, progress, model = _fidelity(args, study)
     if args.command == "diagnose":
-        result = diagnose.diagnose(study)
-        full_result = None
-        if fidelity == "full":
-            full_result = full.diagnose_full(study, result, max_runs, args.runs, progress)
-        if args.json:
-            print(strict_json(diagnose.to_json(result, fidelity, full_result)))
-        else:
-            print(diagnose.format_text(result))
-            if full_result is not None:
-                print("full model (solver chain): " + full_result["message"])
-                for line in full_result["before"]["fast_model_only"]:
-                    print(f"  left out of the full model: {line}")
-        return 0
+        return _diagnose(args, study, fidelity, max_runs, progress, model)
     if args.command == "calibrate":
         check_output(args.out or study.path.with_suffix(".report.html"), study)  # before the ledger is written
-        res, ledger = calibrate.calibrate(study, args.add)
+        if model is None:
+            res, ledger = calibrate.calibrate(study, args.add)
+        else:
+            res, ledger = corrected.calibrate_study(study, args.add, model)
         for entry in ledger:
             params = "; ".join(f"{k} = {v['display']} ({v['interval']})" for k, v in entry["parameters"].items())
             print(f"{entry['version']:40s} reduced chi2 {entry['reduced_chi2']:8.3g}  {params}")
-    if args.command == "compare" and fidelity == "full":
+            for note in entry.get("notes", [])[1:]:  # the first says where it was corrected
+                print(f"  {note}")
+    if model is not None:
+        result = corrected.compare(study, model)
+    elif args.command == "compare" and fidelity == "full":
+        from proppant_wf.evidence import full
+
         result = compare.compare(study, predict=full.ChainPredictor(study, args.runs, progress))
     else:
         result = compare.compare(study)

@@ -165,7 +165,7 @@ def test_a_study_too_big_for_the_chain_is_refused_before_anything_runs(six_serie
     assert code == 2 and err.count("\n") == 1 and f"needs {2 * need} solver runs (2 model variants" in err
     assert not (six_series.path.parent / "runs").exists()
     for argv, words in ((["--fidelity", "full", "--max-solver-runs", "0"], "allowed integers 1 to"),
-                        (["--runs", "x"], "--runs: only with --fidelity full")):
+                        (["--runs", "x"], "--runs: only with --fidelity corrected or full")):
         assert cli.main(["compare", str(six_series.path), *argv]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and words in err

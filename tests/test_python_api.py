@@ -74,7 +74,7 @@ def test_compare_and_diagnose_return_what_json_prints(study):
                                                                                                  str(study))
     assert json.loads(json.dumps(pwf.diagnose(pwf.load_study(study)), default=float)) == _cli_json("diagnose",
                                                                                                    str(study))
-    with pytest.raises(pwf.CaseError, match="only with fidelity='full'"):
+    with pytest.raises(pwf.CaseError, match="only with fidelity='corrected' or 'full'"):
         pwf.diagnose(study, runs="elsewhere")
 
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.linalg import solve_triangular
 from scipy.optimize import least_squares
 
 from proppant_wf import mechanisms as mech_mod
@@ -40,6 +41,7 @@ class FitResult:
     intervals: dict[str, tuple[float, float, float]] = field(default_factory=dict)  # key -> (value, lo, hi)
     sigmas: dict[str, float] = field(default_factory=dict)
     flags: dict[str, str] = field(default_factory=dict)  # key -> "at its upper bound", "not identified: ..."
+    notes: list[str] = field(default_factory=list)  # what the corrected model's refreshes did (evidence/corrected.py)
 
     @property
     def dof(self) -> int:
@@ -74,17 +76,38 @@ def predict_series(series: Series, mechs: dict[str, dict[str, float]], scales: d
 
 
 def series_residuals(series: Series, pred) -> tuple[np.ndarray, np.ndarray]:
-    """Standardized residuals (width, log conductivity), NaN where not measured."""
+    """Standardized residuals (width, log conductivity), NaN where not measured.
+
+    With the prediction's own covariance (the corrected model's discrepancy term, correlated over the points)
+    they are decorrelated: ``L^-1 e`` with ``L L^T`` = the measurements' variances + the model's covariance,
+    in the points' order (each residual is then the one-step-ahead innovation of its point); the sum of their
+    squares is the Gaussian misfit ``e^T C^-1 e``. Without one, ``e / sigma`` point by point."""
     d = series.data
-    rw = (pred.width - d.width) / d.sigma_width
-    rk = (np.log(pred.conductivity) - np.log(d.conductivity)) / (d.sigma_conductivity / d.conductivity)
+    rw = _decorrelated(pred.width - d.width, d.sigma_width, pred.width_covariance)
+    rk = _decorrelated(np.log(pred.conductivity) - np.log(d.conductivity), d.sigma_conductivity / d.conductivity,
+                       pred.log_conductivity_covariance)
     return rw, rk
 
 
-def residuals(study: Study, mechs, scales) -> np.ndarray:
+def _decorrelated(error: np.ndarray, sigma: np.ndarray, covariance: np.ndarray | None) -> np.ndarray:
+    """``error / sigma``, or ``L^-1 error`` over the finite points when the model has a covariance."""
+    if covariance is None:
+        return error / sigma
+    out = np.full(error.shape, np.nan)
+    ok = np.isfinite(error) & np.isfinite(sigma)
+    if ok.any():
+        c = np.diag(sigma[ok] ** 2) + covariance[np.ix_(ok, ok)]
+        out[ok] = solve_triangular(np.linalg.cholesky(c), error[ok], lower=True)
+    return out
+
+
+def residuals(study: Study, mechs, scales, predict=None) -> np.ndarray:
+    """The standardized residuals of every measured point; ``predict(series, mechs, scales)`` gives the
+    predictions (default the fast model, :func:`predict_series`)."""
+    predict = predict or predict_series
     out = []
     for s in study.series:
-        rw, rk = series_residuals(s, predict_series(s, mechs, scales))
+        rw, rk = series_residuals(s, predict(s, mechs, scales))
         out.append(rw[np.isfinite(rw)])
         out.append(rk[np.isfinite(rk)])
     r = np.concatenate(out)
@@ -120,8 +143,9 @@ def _spaces(study: Study, mechs, fit_names):
 
 
 def fit(study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, float], fit_names: list[str],
-        starts=START_FRACTIONS, max_nfev: int = 60) -> FitResult:
-    """Fit the fitted parameters of ``fit_names`` and the study's free parameters."""
+        starts=START_FRACTIONS, max_nfev: int = 60, predict=None) -> FitResult:
+    """Fit the fitted parameters of ``fit_names`` and the study's free parameters; ``predict`` as
+    :func:`residuals` takes it."""
     mechs = {k: dict(v) for k, v in mechs.items()}
     for name in fit_names:
         if name not in mechs:
@@ -130,7 +154,7 @@ def fit(study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, floa
     coords = _spaces(study, mechs, fit_names)
     n = study.n_points
     if not coords:
-        r = residuals(study, mechs, scales)
+        r = residuals(study, mechs, scales, predict)
         return FitResult(mechs, scales, float(r @ r), r.size, 0)
 
     lo = np.array([math.log(c[3]) if c[5] else c[3] for c in coords])
@@ -146,7 +170,7 @@ def fit(study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, floa
 
     def fun(x):
         apply(x)
-        return residuals(study, mechs, scales)
+        return residuals(study, mechs, scales, predict)
 
     best = None
     free_start = np.array([math.log(FREE_PARAMETERS[c[2]][1]) if c[5] else FREE_PARAMETERS[c[2]][1]
@@ -160,7 +184,7 @@ def fit(study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, floa
         if best is None or res.cost < best.cost:
             best = res
     apply(best.x)
-    r = residuals(study, mechs, scales)
+    r = residuals(study, mechs, scales, predict)
     result = FitResult(mechs, scales, float(r @ r), n, len(coords))
     _intervals(result, coords, best.x, best.jac, lo, hi)
     return result
@@ -217,7 +241,7 @@ def read_ledger(study: Study) -> list[dict[str, Any]]:
     return json.loads(study.ledger_path.read_text())
 
 
-def _entry(label: str, res: FitResult, seconds: float) -> dict[str, Any]:
+def _entry(label: str, res: FitResult, seconds: float, fidelity: str = "fast") -> dict[str, Any]:
     params = {}
     for key, (v, lo, hi) in res.intervals.items():
         name, _, pname = key.partition(".")
@@ -231,19 +255,26 @@ def _entry(label: str, res: FitResult, seconds: float) -> dict[str, Any]:
                        "display": display, "interval": interval, "flag": flag}
     return {"version": label, "mechanisms": res.mechanisms, "scales": res.scales, "parameters": params,
             "chi2": res.chi2, "n": res.n, "k": res.k, "dof": res.dof, "reduced_chi2": res.reduced_chi2,
-            "rmse": res.rmse, "fit_seconds": round(seconds, 3), "time": time.strftime("%Y-%m-%dT%H:%M:%S")}
+            "rmse": res.rmse, "fit_seconds": round(seconds, 3), "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            "fidelity": fidelity, "notes": list(res.notes)}
 
 
-def baseline_entry(study: Study) -> dict[str, Any]:
+def baseline_entry(study: Study, fit_fn=fit, fidelity: str = "fast") -> dict[str, Any]:
+    """The ledger's first entry: the study's own model as given (``fit_fn`` as :func:`calibrate` takes it)."""
     mechs = {k: dict(v) for k, v in study.model.items()}
     scales = {name: FREE_PARAMETERS[name][1] for name in study.free}
     t0 = time.perf_counter()
-    res = fit(study, mechs, scales, [])
-    return _entry("baseline: " + ("+".join(["embedment", *mechs]) or "embedment"), res, time.perf_counter() - t0)
+    res = fit_fn(study, mechs, scales, [])
+    return _entry("baseline: " + ("+".join(["embedment", *mechs]) or "embedment"), res, time.perf_counter() - t0,
+                  fidelity)
 
 
-def calibrate(study: Study, add: str, write: bool = True) -> tuple[FitResult, list[dict[str, Any]]]:
-    """Add mechanism ``add`` to the study's model, refit all its fitted parameters, append to the ledger."""
+def calibrate(study: Study, add: str, write: bool = True, fit_fn=fit,
+              fidelity: str = "fast") -> tuple[FitResult, list[dict[str, Any]]]:
+    """Add mechanism ``add`` to the study's model, refit all its fitted parameters, append to the ledger.
+
+    ``fit_fn(study, mechs, scales, fit_names)`` fits (default the fast model's :func:`fit`; the corrected
+    model's moves its chain correction with the fit); ``fidelity`` is recorded in the ledger's entries."""
     mech = mech_mod.get(add)
     if mech.always_on:
         from proppant_wf.case import CaseError
@@ -251,11 +282,11 @@ def calibrate(study: Study, add: str, write: bool = True) -> tuple[FitResult, li
         raise CaseError(f"--add: {add!r} is always on; add one of {', '.join(mech_mod.catalogue())}")
     mechs, scales, ledger = model_state(study)
     if not ledger:
-        ledger = [baseline_entry(study)]
+        ledger = [baseline_entry(study, fit_fn, fidelity)]
     fit_names = [n for n in mechs if mech_mod.get(n).fitted] + ([add] if add not in mechs else [])
     t0 = time.perf_counter()
-    res = fit(study, mechs, scales, fit_names)
-    ledger.append(_entry("+".join(["embedment", *res.mechanisms]), res, time.perf_counter() - t0))
+    res = fit_fn(study, mechs, scales, fit_names)
+    ledger.append(_entry("+".join(["embedment", *res.mechanisms]), res, time.perf_counter() - t0, fidelity))
     if write:
         study.ledger_path.write_text(json.dumps(ledger, indent=1, default=float))
     return res, ledger

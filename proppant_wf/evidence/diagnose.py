@@ -26,35 +26,58 @@ P_THRESHOLD = 1e-3
 AMBIGUITY = 10.0
 
 
-def diagnose(study: Study, candidates: list[str] | None = None) -> dict[str, Any]:
+def diagnose(study: Study, candidates: list[str] | None = None, fit_fn=fit, refit=None) -> dict[str, Any]:
+    """Rank the candidates not yet in the study's model (default: the whole catalogue) and give the verdict.
+
+    ``fit_fn(study, mechs, scales, fit_names)`` fits a model (default the fast model's :func:`fit`);
+    ``refit``, when given, refits each candidate warranted under ``fit_fn`` (up to ``REFITTED`` of them, best
+    first) before the verdict: the chain-corrected model moves its correction to the candidate's own fit there
+    (evidence/corrected.py). A refitted row says so (``refitted``).
+    """
     mechs, scales, _ = model_state(study)
     own = [n for n in mechs if mech_mod.get(n).fitted]
-    before = fit(study, mechs, scales, own)
-    n = before.n
+    before = (refit or fit_fn)(study, mechs, scales, own)
     names = candidates or [c for c in mech_mod.catalogue() if c not in mechs]
-    ranking = []
-    fits = {}
-    for name in names:
-        after = fit(study, before.mechanisms, before.scales, [*own, name])
-        k = len(mech_mod.get(name).fitted)
-        drop = max(0.0, before.chi2 - after.chi2)
-        dbic = after.chi2 - before.chi2 + k * math.log(n)
-        params = {key.split(".", 1)[1]: _shown(mech_mod.get(name).parameter(key.split(".", 1)[1]).format(v),
-                                               after.flags.get(key, ""))
-                  for key, (v, _lo, _hi) in after.intervals.items() if key.startswith(name + ".")}
-        flags = {key: flag for key, flag in after.flags.items() if key.startswith(name + ".") or "." not in key}
-        values = {key.split(".", 1)[1]: v for key, (v, _lo, _hi) in after.intervals.items()
-                  if key.startswith(name + ".")}
-        ranking.append({"mechanism": name, "parameters": params, "values": values,
-                        "rmse_before": before.rmse, "rmse_after": after.rmse,
-                        "chi2_before": before.chi2, "chi2_after": after.chi2,
-                        "reduced_chi2_after": after.reduced_chi2, "delta_bic": dbic, "flags": flags,
-                        "lrt_p": float(chi2_dist.sf(drop, k)) if k else 1.0,
-                        "warranted": bool(dbic < BIC_THRESHOLD and (chi2_dist.sf(drop, k) if k else 1) < P_THRESHOLD)})
-        fits[name] = after
-    ranking.sort(key=lambda r: r["delta_bic"])
+    fits = {name: fit_fn(study, before.mechanisms, before.scales, [*own, name]) for name in names}
+    ranking = sorted((rank_row(name, before, fits[name]) for name in names), key=lambda r: r["delta_bic"])
+    if refit is not None:
+        for row in [r for r in ranking if r["warranted"]][:REFITTED]:
+            fits[row["mechanism"]] = refit(study, before.mechanisms, before.scales, [*own, row["mechanism"]])
+            row.update(rank_row(row["mechanism"], before, fits[row["mechanism"]]), refitted=True)
+        ranking.sort(key=lambda r: r["delta_bic"])
+    return verdict(study, ranking, fits, before)
+
+
+#: how many warranted candidates ``diagnose(refit=...)`` refits before its verdict
+REFITTED = 2
+
+
+def rank_row(name: str, before: Any, after: Any) -> dict[str, Any]:
+    """One candidate's row of the ranking: its fitted parameters (with the fit's flags), the misfit before and
+    after, Delta BIC, the likelihood-ratio p and whether it is warranted."""
+    k = len(mech_mod.get(name).fitted)
+    n = before.n
+    drop = max(0.0, before.chi2 - after.chi2)
+    dbic = after.chi2 - before.chi2 + k * math.log(n)
+    params = {key.split(".", 1)[1]: _shown(mech_mod.get(name).parameter(key.split(".", 1)[1]).format(v),
+                                           after.flags.get(key, ""))
+              for key, (v, _lo, _hi) in after.intervals.items() if key.startswith(name + ".")}
+    flags = {key: flag for key, flag in after.flags.items() if key.startswith(name + ".") or "." not in key}
+    values = {key.split(".", 1)[1]: v for key, (v, _lo, _hi) in after.intervals.items()
+              if key.startswith(name + ".")}
+    lrt_p = float(chi2_dist.sf(drop, k)) if k else 1.0
+    return {"mechanism": name, "parameters": params, "values": values,
+            "rmse_before": before.rmse, "rmse_after": after.rmse,
+            "chi2_before": before.chi2, "chi2_after": after.chi2,
+            "reduced_chi2_after": after.reduced_chi2, "delta_bic": dbic, "flags": flags, "lrt_p": lrt_p,
+            "warranted": bool(dbic < BIC_THRESHOLD and lrt_p < P_THRESHOLD), "notes": list(after.notes)}
+
+
+def verdict(study: Study, ranking: list[dict[str, Any]], fits: dict[str, Any], before: Any) -> dict[str, Any]:
+    """The diagnosis from a ranking (best first): the missing effect, an ambiguity between two (and the
+    measurement that would tell them apart), or none."""
     warranted = [r for r in ranking if r["warranted"]]
-    out: dict[str, Any] = {"ranking": ranking, "verdict": None, "n_points": n,
+    out: dict[str, Any] = {"ranking": ranking, "verdict": None, "n_points": before.n,
                            "reduced_chi2_before": before.reduced_chi2, "ambiguous": None,
                            "before": before, "fits": fits}  # the fits, for --fidelity full (evidence.full)
     if not warranted:
@@ -122,6 +145,10 @@ def to_json(result: dict[str, Any], fidelity: str = "fast", full: dict[str, Any]
            "verdict": result["verdict"], "ambiguous": result["ambiguous"], "message": result["message"]}
     if full is not None:
         out["full"] = full
+    if "corrected" in result:  # what the corrected model's chain runs were
+        out["corrected"] = result["corrected"]
+        out["ranking"] = [r | {"refitted": rr.get("refitted", False), "notes": rr["notes"]}
+                          for r, rr in zip(out["ranking"], result["ranking"], strict=True)]
     return out
 
 

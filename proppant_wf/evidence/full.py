@@ -97,11 +97,16 @@ def count_runs(study: Study, variants: int | list[Model] = 1) -> int:
     return sum(p * k for per_model in _steps(study, _models(study, variants)) for p, k in per_model)
 
 
+def check_max_runs(max_runs: int) -> None:
+    """Refuse (one line) a ``--max-solver-runs`` that is not an integer from 1 to ``MAX_RUNS_LIMIT``."""
+    if isinstance(max_runs, bool) or not isinstance(max_runs, int) or not 1 <= max_runs <= MAX_RUNS_LIMIT:
+        raise StudyError(f"--max-solver-runs: {max_runs!r} is out of range; allowed integers 1 to {MAX_RUNS_LIMIT}")
+
+
 def check_budget(study: Study, variants: int | list[Model], max_runs: int, command: str) -> int:
     """Refuse (one line, :class:`StudyError`) a request of more than ``max_runs`` solver runs; return the count
     (``variants`` as :func:`count_runs` takes it)."""
-    if isinstance(max_runs, bool) or not isinstance(max_runs, int) or not 1 <= max_runs <= MAX_RUNS_LIMIT:
-        raise StudyError(f"--max-solver-runs: {max_runs!r} is out of range; allowed integers 1 to {MAX_RUNS_LIMIT}")
+    check_max_runs(max_runs)
     steps = _steps(study, _models(study, variants))
     need = sum(p * k for per_model in steps for p, k in per_model)
     if need > max_runs:
@@ -280,8 +285,9 @@ def _steps_log(summary: RunSummary) -> list[dict[str, Any]]:
 class ChainPredictor:
     """Predictions of the solver chain for the series of a study, each run in ``runs/<series>``."""
 
-    def __init__(self, study: Study, runs: Path | None = None, progress: pipeline.Progress | None = None) -> None:
-        self.study = study
+    def __init__(self, study: Study | None, runs: Path | None = None,
+                 progress: pipeline.Progress | None = None) -> None:
+        self.study = study  # None: only predict() (then runs must be given)
         self.runs = Path(runs) if runs is not None else study.path.parent / "runs"
         self.progress = progress
         self.log: list[dict[str, Any]] = []
@@ -292,18 +298,32 @@ class ChainPredictor:
         progress = self.progress or pipeline.Progress(quiet=True)
         progress.note(f"{case.name}: {len(case.closure_pressures)} closure pressures through the solver chain "
                       f"in {out}")
-        run = pipeline.run(case, out, progress, mechanisms=list(mechanisms or []), case_hooks_applied=True)
+        # one stage store for every series: series whose cases agree (two soak times of a model without
+        # softening) share their stages
+        run = pipeline.run(case, out, progress, stage_store=self.runs / ".stages", views=False,
+                           mechanisms=list(mechanisms or []), case_hooks_applied=True)
         return summarize(run), all(r.cached for r in run.records)
 
     def __call__(self, series: Series, mechs: dict[str, dict[str, float]],
-                 scales: dict[str, float] | None = None) -> Prediction:
-        index = self.study.series.index(series)
+                 scales: dict[str, float] | None = None, seed: int | None = None) -> Prediction:
+        """The chain's prediction of ``series`` under the model; ``seed``: the pack's (``dem.seed``) instead of
+        the case's, for another draw of the same pack (the corrected model's pack-draw uncertainty)."""
+        return self.predict(series, self.study.series.index(series), mechs, scales, seed)
+
+    def predict(self, series: Series, index: int, mechs: dict[str, dict[str, float]],
+                scales: dict[str, float] | None = None, seed: int | None = None) -> Prediction:
+        """:meth:`__call__` for a series that need not belong to the predictor's study (``index`` names it in
+        messages): a chain-made study's series before its data exist (evidence/synth.py)."""
         case, info = chain_case(series, mechs, scales, index)
         out = self.runs / series.name
+        if seed is not None and seed != case.dem.seed:  # another draw: its own run folder (results.csv)
+            source = dict(case.source, dem={**case.source.get("dem", {}), "seed": seed})
+            case = dataclasses.replace(case, dem=dataclasses.replace(case.dem, seed=seed), source=source)
+            out = self.runs / f"{series.name}.seed{seed}"
         t0 = time.perf_counter()
         summary, cached = self.run_case(case, out, info["mechanisms"])
         seconds = time.perf_counter() - t0
-        entry = {"series": series.name, "run_dir": str(out), "solver_runs": len(summary),
+        entry = {"series": series.name, "run_dir": str(out), "pack_seed": case.dem.seed, "solver_runs": len(summary),
                  "seconds": round(seconds, 2), "cached": cached,
                  "rock_youngs_modulus_GPa": units.convert(case.rock.youngs_modulus, "GPa", "pressure"),
                  "coupled": summary.coupled, "applied": info["applied"], "not_in_chain": info["not_in_chain"],

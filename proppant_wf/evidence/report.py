@@ -39,12 +39,13 @@ def _curves(study, result, ledger) -> list[list[tuple[str, str, Any]]]:
     chain's predictions besides, at full fidelity."""
     from proppant_wf.evidence.calibrate import predict_series
 
-    full = result.get("fidelity") == "full"
+    full = result.get("fidelity") in ("full", "corrected")
+    label = {"full": "full model (solver chain)", "corrected": "corrected model (fast + chain correction)"}
     out = []
     for row, s in zip(result["series"], study.series, strict=True):
         curves = []
         if full or not ledger:
-            curves.append(("full model (solver chain)" if full else "fast model", "s-" if full else "-",
+            curves.append((label.get(result.get("fidelity"), "fast model"), "s-" if full else "-",
                            row["prediction"]))
         for i, entry in enumerate(ledger):
             style = "--" if full or i < len(ledger) - 1 else "-"
@@ -147,14 +148,23 @@ def _ledger_plot(ledger) -> str:
 def _fidelity(result: dict[str, Any]) -> list[str]:
     """The paragraph that says which model produced the predictions (and, for the chain, what it ran)."""
     e = html.escape
-    if result.get("fidelity") != "full":
-        return ["<p class='fidelity'>Fidelity: <b>fast</b> (the reduced-order model, docs/fast_model.md).</p>"]
+    if result.get("fidelity") not in ("full", "corrected"):
+        return ["<p class='fidelity'>Fidelity: <b>fast</b> (the reduced-order model, docs/fast_model.md) - a "
+                "quick look: the fast model differs from the solver chain by more than a laboratory's noise; "
+                "<code>--fidelity corrected</code> corrects it by chain runs.</p>"]
     chain = result["solver_chain"]
-    parts = ["<p class='fidelity'>Fidelity: <b>full</b> - predictions from the solver chain (pack, LIGGGHTS DEM"
-             " - coupled to the FE rock plates where the case says so - lattice-Boltzmann flow) at the measured"
-             " closure pressures: "
-             f"{chain['solver_runs']} solver runs, {chain['seconds']:.1f} s"
-             f"{' (all from the run cache)' if chain['cached'] else ''}.</p>",
+    if result["fidelity"] == "corrected":
+        head = ("<p class='fidelity'>Fidelity: <b>corrected</b> - the fast model corrected by the solver chain "
+                f"at {len(chain['anchors'])} anchor(s) ({e('; '.join(chain['anchors']))}), mean of "
+                f"{chain['pack_seeds']} pack draws, with the draws' spread as a model-discrepancy term "
+                f"(docs/evidence.md): {chain['solver_runs']} solver runs, {chain['seconds']:.1f} s"
+                f"{' (all from the run cache)' if chain['cached'] else ''}.</p>")
+    else:
+        head = ("<p class='fidelity'>Fidelity: <b>full</b> - predictions from the solver chain (pack, LIGGGHTS DEM"
+                " - coupled to the FE rock plates where the case says so - lattice-Boltzmann flow) at the measured"
+                f" closure pressures: {chain['solver_runs']} solver runs, {chain['seconds']:.1f} s"
+                f"{' (all from the run cache)' if chain['cached'] else ''}.</p>")
+    parts = [head,
              "<table><tr><th>series</th><th>run directory</th><th>in the chain</th><th>rock E (GPa)</th>"
              "<th>seconds</th></tr>"]
     for s in chain["series"]:

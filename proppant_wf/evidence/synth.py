@@ -1,11 +1,23 @@
-"""Studies with a hidden effect: data made by the fast model with one mechanism switched on at chosen
-parameters, plus seeded measurement noise, written as a study that a model without it is handed.
+"""Studies with a hidden effect: data made by the fast model - or by the solver chain (``made_by="chain"``) -
+with one mechanism switched on at chosen parameters, plus seeded measurement noise, written as a study that
+a model without it is handed.
 
 The default design has six series that make every catalogue effect identifiable:
 ceramic and sand monolayers on sandstone soaked 2 h and 21 d (softening needs two soak times,
 crushing a crush-resistant ceramic reference), a two-layer ceramic pack, and a ceramic monolayer
 held 0, 10 and 50 h at each of two closure pressures (creep needs time at constant pressure).
 Widths carry sigma = ``SIGMA_WIDTH``, conductivities a relative sigma ``SIGMA_COND``.
+
+The ``chain`` design is made by the solver chain (``pipeline.run``: pack, LIGGGHTS between rigid plates,
+lattice-Boltzmann flow) on 4 x 4 mm plates at 0.06 mm voxels, k to an estimated 1 % (6 % noise on it), about
+20 s a curve on 2 cores: ceramic and sand
+monolayers on sandstone soaked 2 h and 21 d, and a ceramic monolayer held 0, 10 and 50 h at 20.7 and
+41.4 MPa. Its pack is drawn with ``dem.seed`` = ``CHAIN_PACK_SEED + seed``, never one the corrected model
+draws (the case's seed and the next ones), as a laboratory's specimen is not the model's pack; a crushing
+truth draws its grains' strengths with ``seed``. Noise as the issue measured the loop's shortfall with:
+sigma_w = ``CHAIN_SIGMA_WIDTH``, sigma_K = ``CHAIN_SIGMA_COND``. The chain's runs stay in
+``<out>/chain_runs`` (a rerun is served from the cache). Plasticity needs coupled FE plates and is not in this
+design.
 """
 
 from __future__ import annotations
@@ -32,6 +44,14 @@ TRUE_PARAMETERS = {  # a hidden effect's parameters when none are given (SI)
     "creep": {"modulus_ratio": 0.5},
 }
 
+CHAIN_SIGMA_WIDTH = 4e-6  # m
+CHAIN_SIGMA_COND = 0.06  # relative
+CHAIN_PACK_SEED = 1000
+CHAIN_BASE = {"proppant": {"type": "ceramic", "sieve": "20/40"}, "concentration": {"layers": 1},
+              "rock": "sandstone_2h", "plates": {"length_x": "4 mm", "length_y": "4 mm", "thickness": "5 mm"},
+              "closure_pressures": ["6.9 MPa", "13.8 MPa", "27.6 MPa", "41.4 MPa"],
+              "coupling": {"enabled": False}, "flow": {"voxel": "0.06 mm", "error_tolerance": 0.01}}
+
 BASE_CASE = {"proppant": {"type": "ceramic", "sieve": "20/40"}, "concentration": {"layers": 1},
              "rock": "sandstone_2h", "plates": {"length_x": "10 mm", "length_y": "10 mm", "thickness": "5 mm"},
              "closure_pressures": ["6.9 MPa", "13.8 MPa", "27.6 MPa", "41.4 MPa"]}
@@ -40,6 +60,14 @@ BASE_CASE = {"proppant": {"type": "ceramic", "sieve": "20/40"}, "concentration":
 def design(kind: str = "default") -> list[dict[str, Any]]:
     """Series of a design: name, overrides, conditions, pressures (MPa), time_h, measured quantities."""
     p, zeros = PRESSURES_MPA, [0.0] * len(PRESSURES_MPA)
+    if kind == "chain":
+        p, zeros = [6.9, 13.8, 27.6, 41.4], [0.0] * 4
+        sand = {"proppant": {"type": "sand", "sieve": "20/40"}}
+        return [{"name": f"{grain}_{soak}", "overrides": sand if grain == "sand" else {},
+                 "conditions": {"soak_time": soak.replace("d", " d").replace("h", " h")}, "pressures": p,
+                 "time_h": zeros} for grain in ("ceramic", "sand") for soak in ("2h", "21d")] + [
+            {"name": "ceramic_hold_2h", "overrides": {}, "conditions": {"soak_time": "2 h"},
+             "pressures": [20.7] * 3 + [41.4] * 3, "time_h": [0.0, 10.0, 50.0] * 2}]
     if kind == "ambiguous":
         # one soak time, one closure pressure, every point after 50 h: softening and creep look alike
         return [{"name": "ceramic_21d_50h", "overrides": {}, "conditions": {"soak_time": "21 d"},
@@ -61,42 +89,49 @@ def design(kind: str = "default") -> list[dict[str, Any]]:
 
 
 def make_study(out_dir: str | Path, hidden: str | None, params: dict[str, float] | None = None, seed: int = 0,
-               kind: str = "default", name: str | None = None):
-    """Write a study with ``hidden`` switched on (None: no hidden effect) and return it loaded."""
-    from proppant_wf.evidence.calibrate import predict_series
-    from proppant_wf.evidence.measurements import Series
+               kind: str = "default", name: str | None = None, made_by: str = "fast", progress=None):
+    """Write a study with ``hidden`` switched on (None: no hidden effect) and return it loaded; ``made_by``:
+    ``fast`` (the fast model) or ``chain`` (the solver chain, design ``chain`` by default)."""
+    from proppant_wf import case as case_mod
+    from proppant_wf.case import units
+    from proppant_wf.evidence.measurements import Series, _merge
 
+    if made_by not in ("fast", "chain"):
+        raise ValueError(f"made_by: {made_by!r}; allowed: fast, chain")
+    chain = made_by == "chain"
+    kind = "chain" if chain and kind == "default" else kind
+    base = CHAIN_BASE if chain else BASE_CASE
+    sigma_w, sigma_k = (CHAIN_SIGMA_WIDTH, CHAIN_SIGMA_COND) if chain else (SIGMA_WIDTH, SIGMA_COND)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     truth: dict[str, dict[str, float]] = {}
     if hidden:
         mech = mech_mod.get(hidden)
-        truth[hidden] = {**mech.defaults(), **TRUE_PARAMETERS.get(hidden, {}), **(params or {})}
-    name = name or f"hidden_{hidden or 'none'}_{seed}"
+        draws = {"seed": float(seed)} if chain and any(p.name == "seed" for p in mech.parameters) else {}
+        truth[hidden] = {**mech.defaults(), **TRUE_PARAMETERS.get(hidden, {}), **draws, **(params or {})}
+    name = name or f"hidden_{hidden or 'none'}_{seed}" + ("_chain" if chain else "")
+    predictor = _chain_predictor(out, progress) if chain else None
     series_yaml = []
-    from proppant_wf import case as case_mod
-    from proppant_wf.case import units
-    from proppant_wf.evidence.measurements import _merge
-
-    for s in design(kind):
-        case = case_mod.from_dict({**_merge(BASE_CASE, s["overrides"]), "name": s["name"]})
+    for i, s in enumerate(design(kind)):
+        case = case_mod.from_dict({**_merge(base, s["overrides"]), "name": s["name"]})
         cond = {k: units.parse(v, "time", k) for k, v in s["conditions"].items()}
         p = np.array(s["pressures"]) * 1e6
         t = np.array(s["time_h"], dtype=float)
-        blank = Data(p, t, *(np.full(p.size, np.nan),) * 4)
-        pred = predict_series(Series(s["name"], case, cond, blank), truth, {})
+        series = Series(s["name"], case, cond, Data(p, t, *(np.full(p.size, np.nan),) * 4))
+        pred = predictor.predict(series, i, truth, {}, seed=CHAIN_PACK_SEED + seed) if chain else \
+            _fast_prediction(series, truth)
         measure = s.get("measure", ("width", "conductivity"))
-        w = pred.width + SIGMA_WIDTH * rng.standard_normal(p.size)
-        k = pred.conductivity * np.exp(SIGMA_COND * rng.standard_normal(p.size))
+        w = pred.width + sigma_w * rng.standard_normal(p.size)
+        k = pred.conductivity * np.exp(sigma_k * rng.standard_normal(p.size))
         nan = np.full(p.size, np.nan)
-        data = Data(p, t, w if "width" in measure else nan, np.full(p.size, SIGMA_WIDTH) if "width" in measure else nan,
-                    k if "conductivity" in measure else nan, SIGMA_COND * k if "conductivity" in measure else nan)
+        data = Data(p, t, w if "width" in measure else nan, np.full(p.size, sigma_w) if "width" in measure else nan,
+                    k if "conductivity" in measure else nan, sigma_k * k if "conductivity" in measure else nan)
         write_csv(out / f"{s['name']}.csv", data)
         series_yaml.append({"name": s["name"], "overrides": s["overrides"], "conditions": s["conditions"],
                             "data": f"{s['name']}.csv"})
-    study = {"name": name, "description": f"synthetic: hidden {hidden or 'none'} (seed {seed})",
-             "base": BASE_CASE, "free": [], "model": {"mechanisms": {}}, "series": series_yaml}
+    study = {"name": name, "description": f"synthetic ({made_by}-made): hidden {hidden or 'none'} (seed {seed})",
+             "base": base, "free": [], "model": {"mechanisms": {}}, "series": series_yaml}
     if hidden:
         m = mech_mod.get(hidden)
         study["description"] += "; true " + ", ".join(f"{k}={m.parameter(k).format(v)}"
@@ -107,3 +142,17 @@ def make_study(out_dir: str | Path, hidden: str | None, params: dict[str, float]
     if ledger.exists():
         ledger.unlink()
     return load_study(path)
+
+
+def _fast_prediction(series, truth):
+    """The fast model's prediction of a series under the true model."""
+    from proppant_wf.evidence.calibrate import predict_series
+
+    return predict_series(series, truth, {})
+
+
+def _chain_predictor(out: Path, progress):
+    """The solver chain of a chain-made study, its runs in ``<out>/chain_runs``."""
+    from proppant_wf.evidence.full import ChainPredictor
+
+    return ChainPredictor(None, out / "chain_runs", progress)

@@ -9,7 +9,10 @@ fidelity does not compute is NaN there, never a stand-in value:
   width reduction, less the rigid-plate one for a multilayer), the fast model gives twice its per-face
   Hertz indentation of the rock;
 - ``plate_compression`` is the plates' own compression (it moves a transducer, not the aperture): fast
-  2 p h / E, chain the far-face distance less the aperture (0 between rigid plates).
+  2 p h / E, chain the far-face distance less the aperture (0 between rigid plates);
+- ``width_covariance`` and ``log_conductivity_covariance`` are the model's own uncertainty, a covariance over
+  the points (None: zero, the fast and the full model; the chain-corrected model's discrepancy term,
+  evidence/corrected.py), added to the measurements' in the residuals.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-FIDELITIES = ("fast", "full")
+FIDELITIES = ("fast", "full", "corrected")
 
 
 @dataclass(kw_only=True)
@@ -39,6 +42,8 @@ class Prediction:
     crushed: np.ndarray  # 1, fraction of grains crushed (fast model; NaN from the chain)
     plate_compression: np.ndarray  # m, both plates
     run: dict[str, Any] = field(default_factory=dict)  # what the chain ran (empty for the fast model)
+    width_covariance: np.ndarray | None = None  # m^2, points x points, the model's own (None: zero)
+    log_conductivity_covariance: np.ndarray | None = None  # 1, of ln K (None: zero)
 
     def __post_init__(self) -> None:
         if self.fidelity not in FIDELITIES:
@@ -46,7 +51,10 @@ class Prediction:
         n = np.shape(self.pressure)
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, np.ndarray) and value.shape != n:
+            if f.name.endswith("_covariance"):
+                if value is not None and value.shape != n * 2:
+                    raise ValueError(f"{f.name}: {value.shape} for {n} points")
+            elif isinstance(value, np.ndarray) and value.shape != n:
                 raise ValueError(f"{f.name}: {value.shape} values for {n} points")
 
     @property

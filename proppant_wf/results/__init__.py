@@ -36,11 +36,13 @@ def rows(result: RunResult) -> list[dict[str, object]]:
     return csv_rows(summarize(result))
 
 
-def write(result: RunResult) -> None:
+def write(result: RunResult, views: bool = True) -> None:
     """Write all result files into the run directory (each atomically).
 
     The VTK files and the 3-D pictures need pyvista and (the pictures) an OpenGL; without them the run's
-    other files are written and one line on stderr says what was skipped."""
+    other files are written and one line on stderr says what was skipped. ``views=False`` leaves them out on
+    purpose (the evidence loop's many chain runs); the stamp then marks the run incomplete, so that a later
+    ``pwf run`` of it draws them."""
     root = result.workspace.root
     # the result files depend only on the stages' outputs and the mechanisms' record: skip the rewrite when
     # none changed
@@ -57,8 +59,8 @@ def write(result: RunResult) -> None:
         plots.plot_flow(root / "maps", result)
     if summary.coupled:
         plots.plot_faces(root / "maps", result)
-    skipped = _pictures(result, summary)
-    if skipped:
+    skipped = _pictures(result, summary) if views else "VTK files and 3-D renderings not asked for"
+    if skipped and views:
         print(f"pwf: note: {skipped}", file=sys.stderr, flush=True)
     atomic_write_text(stamp, key + (INCOMPLETE if skipped else ""))
 

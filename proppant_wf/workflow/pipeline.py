@@ -87,7 +87,7 @@ def _is_terminal(stream) -> bool:
 def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.Pack | None = None,
         stage_store: Path | None = None, *, fast_only_mechanisms: str = "refuse",
         mechanisms: list[tuple[mech_mod.Mechanism, dict[str, float]]] | None = None,
-        case_hooks_applied: bool = False) -> RunResult:
+        case_hooks_applied: bool = False, views: bool = True) -> RunResult:
     """Run the case in the run directory ``out`` (reusing every stage already done there).
 
     ``pack`` replaces the case's own packing (e.g. a regular array for a verification); it is part of the
@@ -99,6 +99,7 @@ def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.P
     which runs without it and records it in ``mechanisms.json``. ``mechanisms`` replaces the case's own
     ``[(mechanism, params_SI), ...]`` (the evidence loop's fitted models); with ``case_hooks_applied`` their
     case and material hooks are already in ``case`` (evidence/full.py builds the chain's case itself).
+    ``views=False``: no VTK files and 3-D pictures (results.write).
     """
     plan = mech_mod.chain_plan(case, fast_only_mechanisms, mechanisms)
     if not case_hooks_applied:
@@ -140,7 +141,7 @@ def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.P
 
     progress.start("results")
     started = time.perf_counter()
-    results.write(result)
+    results.write(result, views)
     progress.done("results", StageRecord("results", ws.root, {}, seconds=time.perf_counter() - started),
                   str(ws.root))
     return result

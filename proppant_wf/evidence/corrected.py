@@ -1,0 +1,322 @@
+"""``--fidelity corrected``: the fast model corrected by solver-chain runs, with a model-discrepancy term.
+
+The fast model is cheap and smooth in its parameters; the chain is what the project trusts. For each series,
+the chain runs the study's model at an *anchor* (the model's parameters, snapped to a lattice) and gives an
+additive correction of the fast model at the series' measurement points (a zeroth-order additive correction,
+in the sense of Dakota's hierarchical surrogates)::
+
+    width(theta)  = width_fast(theta) + [width_chain(anchor) - width_fast(anchor)]
+    ln K(theta)   = ln K_fast(theta)  + [ln K_chain(anchor)  - ln K_fast(anchor)]
+
+The chain's value at the anchor is the mean over ``pack_seeds`` draws of the pack (``dem.seed``): a
+small-plate pack is one draw of many, and its draw moves the width and, more, the conductivity - mostly as a
+shift of the whole curve (measured on 4 x 4 mm plates: widths 745 and 762 um at 6.9 MPa, conductivities
+2433 and 3111 mD*ft, for two draws). The spread over the draws is the correction's own uncertainty, a
+covariance over each series' points: an ``offset`` variance (the same for every point of a series) plus a
+``point`` variance, both pooled over the study's distinct series (:class:`DrawSpread`), times ``1 + 1/n`` for
+``n`` draws (the specimen measured is one more draw about the mean of ``n``; for a laboratory cell much larger
+than the model's plates this overstates the term and the misfit comes out low), each widened to the Student-t
+predictive variance of its degrees of freedom (two draws can both fall on one side). It is added to the measurements'
+covariance in the likelihood (:func:`proppant_wf.evidence.calibrate.series_residuals`). One draw gives no
+spread: the term is then zero, and the result says so.
+
+**Trust region.** A fit with the correction of one anchor is trusted within that anchor's lattice cell:
+each fitted coordinate (in its fit scale, log for log-uniform priors) is snapped to the nearest multiple of
+``TRUST_CELL`` of its prior range. A fit that ends in another cell moves the anchor there (new chain runs)
+and is fitted again, up to ``MAX_REFRESH`` times; fits that end in the same cell share one anchor, and so
+its chain runs (the run cache serves them). Every anchor's chain runs count against ``max_runs``
+(``--max-solver-runs``), cached or not, so a rerun on a warm cache makes the same choices; an anchor that
+does not fit in what is left is not run, and the fit says that its correction stayed behind.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from proppant_wf import mechanisms as mech_mod
+from proppant_wf.evidence import calibrate
+from proppant_wf.evidence import diagnose as diagnose_mod
+from proppant_wf.evidence.full import ChainPredictor, count_runs, summary
+from proppant_wf.evidence.measurements import FREE_PARAMETERS, Series, Study, StudyError
+from proppant_wf.models.prediction import Prediction
+from proppant_wf.workflow import pipeline
+
+#: a lattice cell of the trust region: this fraction of each fitted coordinate's prior range
+TRUST_CELL = 0.04
+MAX_REFRESH = 4
+DEFAULT_PACK_SEEDS = 3
+#: below this many degrees of freedom of the pooled spread, the report asks for more pack draws
+MIN_SPREAD_DOF = 3
+DEFAULT_MAX_RUNS = 400
+Model = tuple[dict[str, dict[str, float]], dict[str, float]]
+
+
+@dataclasses.dataclass
+class Correction:
+    """The chain-minus-fast correction of one series at one anchor, at the series' points, and its
+    covariance over those points (the pack-draw term)."""
+
+    width: np.ndarray  # m
+    log_conductivity: np.ndarray  # 1
+    width_covariance: np.ndarray  # m^2
+    log_conductivity_covariance: np.ndarray  # 1
+
+
+@dataclasses.dataclass
+class DrawSpread:
+    """The pack-draw spread of one quantity, pooled over series: a shift of the whole curve (``offset``) and
+    a scatter about it (``point``), as sums of squares and their degrees of freedom."""
+
+    offset_ss: float = 0.0
+    offset_dof: int = 0
+    point_ss: float = 0.0
+    point_dof: int = 0
+    points: int = 0  # points per series, summed over the series that gave an offset (for the offset's bias)
+    series: int = 0
+
+    def add(self, values: np.ndarray) -> None:
+        """Add one series' chain values (draws x points); points the chain left NaN are skipped."""
+        v = values[:, np.all(np.isfinite(values), axis=0)]
+        n, m = v.shape
+        if n < 2 or m == 0:
+            return
+        e = v - v.mean(axis=0)
+        offsets = e.mean(axis=1)
+        self.offset_ss += float(offsets @ offsets)
+        self.offset_dof += n - 1
+        self.point_ss += float(np.sum((e - offsets[:, None]) ** 2))
+        self.point_dof += (n - 1) * (m - 1)
+        self.points += m
+        self.series += 1
+
+    def variances(self) -> tuple[float, float]:
+        """(offset, point) variances of one draw: the scatter's from its sum of squares; the offset's from
+        the offsets' less the scatter's share in them (a series mean of m points carries point / m)."""
+        point = self.point_ss / self.point_dof if self.point_dof else 0.0
+        if not self.offset_dof:
+            return 0.0, point
+        mean_m = self.points / self.series
+        return max(0.0, self.offset_ss / self.offset_dof - point / mean_m), point
+
+    def covariance(self, points: int, draws: int) -> np.ndarray:
+        """The term over ``points`` points of a series: the variance of one more draw about the mean of
+        ``draws`` (``1 + 1/draws``), each component widened to the Student-t predictive variance of its
+        degrees of freedom (:func:`t_factor`): a spread measured from a few draws may be too small."""
+        offset, point = self.variances()
+        return (1.0 + 1.0 / draws) * (t_factor(self.offset_dof) * offset * np.ones((points, points))
+                                      + t_factor(self.point_dof) * point * np.eye(points))
+
+
+def t_factor(dof: int) -> float:
+    """nu / (nu - 2): the variance of a Student-t of ``nu`` degrees of freedom over its scale squared, the
+    predictive variance of a draw whose variance was estimated with ``nu`` degrees of freedom; 3 (that of
+    nu = 3) below 3, where the t's variance is infinite (the report asks for more pack draws)."""
+    return dof / (dof - 2.0) if dof >= 3 else 3.0
+
+
+def coordinates(study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, float]) -> list[tuple]:
+    """The model's fitted coordinates: (key, value, lo, hi, log) of each mechanism's fitted parameters and of
+    the study's free scales."""
+    out = []
+    for name, params in sorted(mechs.items()):
+        mech = mech_mod.get(name)
+        for p in mech.fitted:
+            lo, hi = p.bounds
+            out.append((f"{name}.{p.name}", float(params.get(p.name, p.default)), lo, hi, p.log))
+    for name in study.free:
+        (lo, hi), default, log = FREE_PARAMETERS[name]
+        out.append((name, float(scales.get(name, default)), lo, hi, log))
+    return out
+
+
+def snap(study: Study, model: Model) -> tuple[tuple, Model]:
+    """The anchor of a model: (its key, the model with every fitted coordinate on the trust-region lattice)."""
+    mechs = {k: dict(v) for k, v in model[0].items()}
+    scales = dict(model[1])
+    key = []
+    for name, value, lo, hi, log in coordinates(study, mechs, scales):
+        f = math.log if log else float
+        x, a, b = f(max(value, lo) if log else value), f(lo), f(hi)
+        step = TRUST_CELL * (b - a)
+        cell = round((min(max(x, a), b) - a) / step)
+        v = a + cell * step
+        v = min(max(math.exp(v) if log else v, lo), hi)
+        key.append((name, cell))
+        if "." in name:
+            mech, prm = name.split(".", 1)
+            mechs[mech][prm] = v
+        else:
+            scales[name] = v
+    return (tuple(sorted(mechs)), tuple(key)), (mechs, scales)
+
+
+class CorrectedModel:
+    """Predictions of the fast model corrected at the current anchor (``__call__`` as the fast predictor);
+    :meth:`fit` moves the anchor with the fit (the trust region)."""
+
+    fidelity = "corrected"
+
+    def __init__(self, study: Study, runs: Path | None = None, progress: pipeline.Progress | None = None,
+                 max_runs: int = DEFAULT_MAX_RUNS, pack_seeds: int = DEFAULT_PACK_SEEDS) -> None:
+        if isinstance(pack_seeds, bool) or not isinstance(pack_seeds, int) or not 1 <= pack_seeds <= 16:
+            raise StudyError(f"--pack-seeds: {pack_seeds!r} is out of range; allowed integers 1 to 16")
+        self.study = study
+        self.chain = ChainPredictor(study, runs, progress)
+        self.max_runs = max_runs
+        self.pack_seeds = pack_seeds
+        self.runs_used = 0
+        self.anchors: dict[tuple, dict[str, Correction]] = {}
+        self.anchor_models: dict[tuple, Model] = {}
+        self.spreads: list[tuple[DrawSpread, DrawSpread]] = []  # (width, ln K) of each anchor, in order
+        self.current: tuple | None = None
+
+    # -- anchors --------------------------------------------------------------------------------------------
+    def cost(self, model: Model) -> int:
+        """Solver runs an anchor at ``model`` takes (every series, every pack draw)."""
+        return count_runs(self.study, [model]) * self.pack_seeds
+
+    def anchor(self, model: Model) -> bool:
+        """Make the anchor of ``model`` current, running the chain there if it is new; False (the anchor
+        unchanged) when its runs do not fit in the budget left."""
+        key, snapped = snap(self.study, model)
+        if key not in self.anchors:
+            need = self.cost(snapped)
+            if self.runs_used + need > self.max_runs:
+                if self.current is None:
+                    raise StudyError(f"--fidelity corrected: the first correction needs {need} solver runs "
+                                     f"({self.pack_seeds} pack draws of {len(self.study.series)} series); the "
+                                     f"limit is {self.max_runs} (raise it with --max-solver-runs)")
+                return False
+            self.runs_used += need
+            self.anchors[key] = self._corrections(snapped)
+            self.anchor_models[key] = snapped
+        self.current = key
+        return True
+
+    def _corrections(self, model: Model) -> dict[str, Correction]:
+        """Every series' correction at ``model``: the chain over the pack draws (the case's ``dem.seed`` and
+        the next ones), the spread pooled over the series."""
+        width, log_k = DrawSpread(), DrawSpread()
+        runs, seen = {}, set()
+        for s in self.study.series:
+            chain = [self.chain(s, *model, seed=s.case.dem.seed + i) for i in range(self.pack_seeds)]
+            w = np.array([c.width for c in chain])
+            lk = np.log(np.array([c.conductivity for c in chain]))
+            if w.tobytes() not in seen:  # a series whose case is another's (the stage cache ran it once) adds
+                seen.add(w.tobytes())  # no information about the spread
+                width.add(w)
+                log_k.add(lk)
+            runs[s.name] = (calibrate.predict_series(s, *model), w, lk)
+        n = self.pack_seeds
+        self.spreads.append((width, log_k))
+        return {name: Correction(width=w.mean(axis=0) - fast.width,
+                                 log_conductivity=lk.mean(axis=0) - np.log(fast.conductivity),
+                                 width_covariance=width.covariance(w.shape[1], n),
+                                 log_conductivity_covariance=log_k.covariance(w.shape[1], n))
+                for name, (fast, w, lk) in runs.items()}
+
+    def __call__(self, series: Series, mechs: dict[str, dict[str, float]],
+                 scales: dict[str, float] | None = None) -> Prediction:
+        if self.current is None:
+            self.anchor((mechs, scales or {}))
+        c = self.anchors[self.current][series.name]
+        fast = calibrate.predict_series(series, mechs, scales)
+        return dataclasses.replace(fast, fidelity="corrected", width=fast.width + c.width,
+                                   conductivity=fast.conductivity * np.exp(c.log_conductivity),
+                                   width_covariance=c.width_covariance,
+                                   log_conductivity_covariance=c.log_conductivity_covariance,
+                                   run={"anchor": self.describe(self.current)})
+
+    def describe(self, key: tuple) -> str:
+        """An anchor in words: its model's fitted values."""
+        mechs, scales = self.anchor_models[key]
+        coords = coordinates(self.study, mechs, scales)
+        names = "+".join(["embedment", *key[0]])
+        return names + "".join(f", {k} = {v:.4g}" for k, v, *_ in coords)
+
+    # -- fits ------------------------------------------------------------------------------------------------
+    def fit(self, study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, float],
+            fit_names: list[str]) -> calibrate.FitResult:
+        """:func:`calibrate.fit` with the correction anchored at the model given, then moved to the fit's own
+        lattice cell until the fit stays in its anchor's cell (or ``MAX_REFRESH`` moves, or the budget)."""
+        self.anchor((mechs, scales))
+        res = calibrate.fit(study, mechs, scales, fit_names, predict=self)
+        visited = [self.current]
+        for _ in range(MAX_REFRESH):
+            key, _snapped = snap(study, (res.mechanisms, res.scales))
+            if key == self.current:
+                break
+            if key in visited[:-1]:  # back and forth between two cells: keep the nearer anchor, stop
+                res.notes.append(f"the fit moved back to an earlier anchor ({self.describe(key)})")
+                self.anchor((res.mechanisms, res.scales))
+                res = calibrate.fit(study, mechs, scales, fit_names, predict=self)
+                break
+            if not self.anchor((res.mechanisms, res.scales)):
+                res.notes.append(f"the correction stayed at {self.describe(self.current)}: the fit's own anchor "
+                                 f"needs more than the {self.max_runs - self.runs_used} solver runs left")
+                break
+            visited.append(self.current)
+            res = calibrate.fit(study, mechs, scales, fit_names, predict=self)
+        else:
+            if snap(study, (res.mechanisms, res.scales))[0] != self.current:
+                res.notes.append(f"the fit had not settled in its anchor's cell after {MAX_REFRESH} moves")
+        res.notes.insert(0, f"corrected at {self.describe(self.current)}")
+        return res
+
+    def fixed_fit(self, study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, float],
+                  fit_names: list[str]) -> calibrate.FitResult:
+        """:func:`calibrate.fit` with the correction of the model given (a candidate's first ranking)."""
+        self.anchor((mechs, scales))
+        res = calibrate.fit(study, mechs, scales, fit_names, predict=self)
+        res.notes.append(f"corrected at {self.describe(self.current)} (the model without the candidate)")
+        return res
+
+    def report(self) -> dict[str, Any]:
+        """What the chain did for the correction: runs, anchors and the pack draws."""
+        out = summary(self.chain.log)
+        out |= {"fidelity": "corrected", "pack_seeds": self.pack_seeds, "solver_runs_counted": self.runs_used,
+                "max_solver_runs": self.max_runs, "anchors": [self.describe(k) for k in self.anchors]}
+        out["pack_draw_spread"] = [_spread_words(w, k) for w, k in self.spreads]
+        if self.pack_seeds < 2:
+            out["fast_model_only"] = [*out["fast_model_only"], "one pack draw: the correction's own uncertainty "
+                                      "is not estimated (zero)"]
+        elif any(w.offset_dof < MIN_SPREAD_DOF for w, _ in self.spreads):
+            out["fast_model_only"] = [*out["fast_model_only"], f"the pack-draw spread rests on fewer than "
+                                      f"{MIN_SPREAD_DOF} degrees of freedom: raise --pack-seeds"]
+        return out
+
+
+def _spread_words(width: DrawSpread, log_k: DrawSpread) -> dict[str, Any]:
+    """One anchor's pooled pack-draw spread for the JSON and the report (um, and relative for k)."""
+    (wo, wp), (ko, kp) = width.variances(), log_k.variances()
+    return {"width_offset_um": math.sqrt(wo) * 1e6, "width_point_um": math.sqrt(wp) * 1e6,
+            "log_conductivity_offset": math.sqrt(ko), "log_conductivity_point": math.sqrt(kp),
+            "offset_dof": width.offset_dof, "point_dof": width.point_dof}
+
+
+def diagnose(study: Study, model: CorrectedModel, candidates: list[str] | None = None) -> dict[str, Any]:
+    """:func:`proppant_wf.evidence.diagnose.diagnose` on the corrected model: every candidate ranked with the
+    correction of the model without it, each warranted one refitted with its own anchor before the verdict."""
+    result = diagnose_mod.diagnose(study, candidates, fit_fn=model.fixed_fit, refit=model.fit)
+    result["corrected"] = model.report()
+    return result
+
+
+def compare(study: Study, model: CorrectedModel) -> dict[str, Any]:
+    """:func:`proppant_wf.evidence.compare.compare` of the study's current model on the corrected model."""
+    from proppant_wf.evidence import compare as compare_mod
+
+    mechs, scales, _ = calibrate.model_state(study)
+    model.anchor((mechs, scales))
+    result = compare_mod.compare(study, mechs, scales, predict=model)
+    return result | {"fidelity": "corrected", "solver_chain": model.report()}
+
+
+def calibrate_study(study: Study, add: str, model: CorrectedModel, write: bool = True):
+    """``pwf calibrate --add`` on the corrected model (the ledger entry says so)."""
+    return calibrate.calibrate(study, add, write=write, fit_fn=model.fit, fidelity="corrected")
