@@ -201,3 +201,12 @@ def calibrate(study: Study | str | os.PathLike[str], add: str, *, write: bool = 
             result |= {"fidelity": "corrected", "solver_chain": model.report()}
         report_mod.write(study, result, ledger, Path(report))
     return {"added": add, "entry": ledger[-1], "ledger": ledger}
+
+
+def diagnose_design(study: Study | str | os.PathLike[str]) -> dict[str, Any]:
+    """Which candidates the study's design can tell apart at all, and which measurement would separate the rest:
+    the content of ``pwf diagnose --design --json`` (``{"design": {"candidates", "not_seen", "not_separable",
+    "separable", "message", ...}}``; the fast model only, no solver runs)."""
+    from proppant_wf.evidence import design
+
+    return design.to_json(design.design(_study(study)))

@@ -112,6 +112,9 @@ def _add_evidence_commands(sub: argparse._SubParsersAction) -> None:
     diag_p = sub.add_parser("diagnose", help="rank the mechanisms missing from the model by evidence")
     diag_p.add_argument("study", type=Path)
     diag_p.add_argument("--json", action="store_true", help="print one JSON object")
+    diag_p.add_argument("--design", action="store_true",
+                        help="before diagnosing: which candidates the study's design can tell apart at all, and "
+                             "which measurement would separate the rest (fast model, no solver)")
     cal_p = sub.add_parser("calibrate", help="add a mechanism, refit, append to the study's error ledger")
     cal_p.add_argument("study", type=Path)
     cal_p.add_argument("--add", required=True, metavar="NAME", help="mechanism to add")
@@ -250,6 +253,15 @@ def _diagnose(args, study, fidelity: str, max_runs, progress, model) -> int:
     """``pwf diagnose`` at its fidelity: the ranking and verdict (text or JSON)."""
     from proppant_wf.evidence import corrected, diagnose, full
 
+    if args.design:  # a question about the design, answered by the fast model alone
+        from proppant_wf.evidence import design
+
+        if fidelity != "fast":
+            raise CaseError(f"--design: not with --fidelity {fidelity}; allowed: --fidelity fast (the design "
+                            f"question is answered by the fast model, without solver runs)")
+        report = design.design(study)
+        print(strict_json(design.to_json(report)) if args.json else design.format_text(report))
+        return 0
     if model is not None:
         result = corrected.diagnose(study, model)
     else:

@@ -201,3 +201,15 @@ def test_a_tiny_chain_made_study_through_the_corrected_model(tmp_path, needs_lig
     print(f"tiny chain-made study: reduced chi2 fast {fast_chi:.3g}, corrected {res['reduced_chi2']:.3g}")
     html = study.path.with_suffix(".report.html").read_text()
     assert "Fidelity: <b>corrected</b>" in html
+
+
+def test_the_python_api_offers_the_corrected_fidelity(tmp_path, stand_in):
+    import proppant_wf as pwf
+
+    study = synth.make_study(tmp_path, None, seed=2, made_by="chain")
+    res = pwf.compare(study.path, fidelity="corrected", pack_seeds=2, runs=tmp_path / "runs")
+    assert res["fidelity"] == "corrected" and res["solver_chain"]["pack_seeds"] == 2
+    out = pwf.calibrate(study.path, "fines", fidelity="corrected", runs=tmp_path / "runs", write=False)
+    assert out["entry"]["fidelity"] == "corrected" and out["entry"]["notes"][0].startswith("corrected at")
+    with pytest.raises(pwf.CaseError, match="fidelity: 'full'; allowed: fast, corrected"):
+        pwf.calibrate(study.path, "fines", fidelity="full")

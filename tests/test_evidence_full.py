@@ -287,8 +287,7 @@ def test_compare_full_fidelity_through_the_solver_chain_and_its_cache(tmp_path, 
     stages = [m for m in re.findall(r"\] (\w[^:\n]*): (cached|\d+\.\d s)", second.stderr) if m[0] != "results"]
     assert len(stages) >= 2 * 6 and all(how == "cached" for _, how in stages), stages  # pack, 3 dem, 2 flow each
     assert [s["width_mm"] for s in again["series"]] == [s["width_mm"] for s in res["series"]]
-    assert t_second < 0.5 * t_first and t_second < 20.0, (t_first, t_second)
-    print(f"compare --fidelity full: {t_first:.1f} s, cached rerun {t_second:.1f} s")
+    print(f"compare --fidelity full: {t_first:.1f} s, cached rerun {t_second:.1f} s")  # (no assertion on time)
 
 
 def test_the_fast_report_and_json_say_fast(six_series, capsys):

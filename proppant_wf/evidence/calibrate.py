@@ -40,7 +40,8 @@ class FitResult:
     k: int
     intervals: dict[str, tuple[float, float, float]] = field(default_factory=dict)  # key -> (value, lo, hi)
     sigmas: dict[str, float] = field(default_factory=dict)
-    flags: dict[str, str] = field(default_factory=dict)  # key -> "at its upper bound", "not identified: ..."
+    # key -> "at its upper bound", "not identified: ...", "implausible: ..." (after a bound flag: "...; implausible")
+    flags: dict[str, str] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)  # what the corrected model's refreshes did (evidence/corrected.py)
 
     @property
@@ -187,7 +188,31 @@ def fit(study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, floa
     r = residuals(study, mechs, scales, predict)
     result = FitResult(mechs, scales, float(r @ r), n, len(coords))
     _intervals(result, coords, best.x, best.jac, lo, hi)
+    _plausibility(result, study)
     return result
+
+
+def _plausibility(result: FitResult, study: Study) -> None:
+    """Add each fitted mechanism parameter's ``implausible: ...`` flag (the mechanism's plausible range for the
+    study's specimens) after its identification flag; a parameter the data leave free has no value to judge."""
+    cases = [s.case for s in study.series]
+    for key, (value, _lo, _hi) in result.intervals.items():
+        name, _, pname = key.partition(".")
+        known = result.flags.get(key, "")
+        if not pname or known.startswith("not identified"):
+            continue
+        flag = mech_mod.get(name).implausibility(pname, value, cases)
+        if flag:
+            result.flags[key] = f"{known}; {flag}" if known else flag
+
+
+def split_flag(flag: str) -> tuple[str, str]:
+    """A parameter's flag as (identification part, plausibility part): ``("at its upper bound",
+    "implausible: ...")``; either may be ``""``."""
+    if flag.startswith(mech_mod.IMPLAUSIBLE):
+        return "", flag
+    head, sep, tail = flag.partition("; " + mech_mod.IMPLAUSIBLE)
+    return head, (mech_mod.IMPLAUSIBLE + tail) if sep else ""
 
 
 def _intervals(result: FitResult, coords: list, x: np.ndarray, jac: np.ndarray, lo: np.ndarray,
@@ -248,9 +273,13 @@ def _entry(label: str, res: FitResult, seconds: float, fidelity: str = "fast") -
         p = mech_mod.get(name).parameter(pname) if pname else None
         show = p.format if p is not None else (lambda x: f"{x:.4g}")  # a free scale: a plain number
         flag = res.flags.get(key, "")
-        # a parameter the data leave free gets its reason, not an interval; one at a bound says so by its value
+        ident, implausible = split_flag(flag)
+        # a parameter the data leave free gets its reason, not an interval; one at a bound or outside its
+        # plausible range says so by its value
         interval = flag if flag.startswith("not identified") else f"{show(lo)} to {show(hi)}"
-        display = show(v) + (f" ({flag})" if flag.startswith("at its") else "")
+        shown = [ident if ident.startswith("at its") else "",
+                 mech_mod.IMPLAUSIBLE + ": " + implausible.split(" is ", 1)[1] if implausible else ""]
+        display = show(v) + "".join(f" ({part})" for part in shown if part)
         params[key] = {"value": v, "low": lo, "high": hi, "unit": p.unit if p is not None else "",
                        "display": display, "interval": interval, "flag": flag}
     return {"version": label, "mechanisms": res.mechanisms, "scales": res.scales, "parameters": params,

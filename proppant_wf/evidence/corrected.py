@@ -48,7 +48,7 @@ from proppant_wf.workflow import pipeline
 
 #: a lattice cell of the trust region: this fraction of each fitted coordinate's prior range
 TRUST_CELL = 0.04
-MAX_REFRESH = 4
+MAX_REFRESH = 3
 DEFAULT_PACK_SEEDS = 3
 #: below this many degrees of freedom of the pooled spread, the report asks for more pack draws
 MIN_SPREAD_DOF = 3

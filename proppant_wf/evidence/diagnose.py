@@ -7,6 +7,14 @@ likelihood-ratio test, p = P(chi2_k > chi2_before - chi2_after). A candidate is 
 Delta BIC < ``BIC_THRESHOLD`` ("very strong" on the Kass-Raftery scale) and p < ``P_THRESHOLD``.
 When a second warranted candidate lies within ``AMBIGUITY`` of the best, the verdict is null and the
 measurement that would tell them apart is named.
+
+Plausibility (each mechanism's ``plausible`` ranges, flagged by :func:`calibrate.fit`): the ranking stays by
+Delta BIC - the data's evidence - and a named candidate whose fit needs an implausible value is named *with
+caution*: "missing effect: X (...); the fit needs an implausible ..., so treat X with caution", with the best
+plausible warranted candidate, if any, named after it (``implausible`` in the result lists the flags; the
+same for either candidate of an ambiguity).
+Swapping in a worse-fitting candidate instead would name an effect the data support less; the prior
+knowledge is the user's to weigh (their plates may be rougher than sawn ones).
 """
 
 from __future__ import annotations
@@ -18,7 +26,7 @@ import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
 from proppant_wf import mechanisms as mech_mod
-from proppant_wf.evidence.calibrate import fit, model_state, predict_series
+from proppant_wf.evidence.calibrate import fit, model_state, predict_series, split_flag
 from proppant_wf.evidence.measurements import Study
 
 BIC_THRESHOLD = -10.0
@@ -31,8 +39,9 @@ def diagnose(study: Study, candidates: list[str] | None = None, fit_fn=fit, refi
 
     ``fit_fn(study, mechs, scales, fit_names)`` fits a model (default the fast model's :func:`fit`);
     ``refit``, when given, refits each candidate warranted under ``fit_fn`` (up to ``REFITTED`` of them, best
-    first) before the verdict: the chain-corrected model moves its correction to the candidate's own fit there
-    (evidence/corrected.py). A refitted row says so (``refitted``).
+    first; a later one only while its first Delta BIC is within ``AMBIGUITY`` of the best refitted one, so
+    that it could be that one's rival) before the verdict: the chain-corrected model moves its correction to
+    the candidate's own fit there (evidence/corrected.py). A refitted row says so (``refitted``).
     """
     mechs, scales, _ = model_state(study)
     own = [n for n in mechs if mech_mod.get(n).fitted]
@@ -41,9 +50,13 @@ def diagnose(study: Study, candidates: list[str] | None = None, fit_fn=fit, refi
     fits = {name: fit_fn(study, before.mechanisms, before.scales, [*own, name]) for name in names}
     ranking = sorted((rank_row(name, before, fits[name]) for name in names), key=lambda r: r["delta_bic"])
     if refit is not None:
+        best = None
         for row in [r for r in ranking if r["warranted"]][:REFITTED]:
+            if best is not None and row["delta_bic"] >= best + AMBIGUITY:
+                break  # clearly behind the refitted best already: it cannot become its rival
             fits[row["mechanism"]] = refit(study, before.mechanisms, before.scales, [*own, row["mechanism"]])
             row.update(rank_row(row["mechanism"], before, fits[row["mechanism"]]), refitted=True)
+            best = row["delta_bic"] if best is None else min(best, row["delta_bic"])
         ranking.sort(key=lambda r: r["delta_bic"])
     return verdict(study, ranking, fits, before)
 
@@ -60,13 +73,14 @@ def rank_row(name: str, before: Any, after: Any) -> dict[str, Any]:
     drop = max(0.0, before.chi2 - after.chi2)
     dbic = after.chi2 - before.chi2 + k * math.log(n)
     params = {key.split(".", 1)[1]: _shown(mech_mod.get(name).parameter(key.split(".", 1)[1]).format(v),
-                                           after.flags.get(key, ""))
+                                           split_flag(after.flags.get(key, ""))[0])
               for key, (v, _lo, _hi) in after.intervals.items() if key.startswith(name + ".")}
     flags = {key: flag for key, flag in after.flags.items() if key.startswith(name + ".") or "." not in key}
     values = {key.split(".", 1)[1]: v for key, (v, _lo, _hi) in after.intervals.items()
               if key.startswith(name + ".")}
     lrt_p = float(chi2_dist.sf(drop, k)) if k else 1.0
-    return {"mechanism": name, "parameters": params, "values": values,
+    implausible = [part for part in (split_flag(flag)[1] for flag in flags.values()) if part]
+    return {"mechanism": name, "parameters": params, "values": values, "implausible": implausible,
             "rmse_before": before.rmse, "rmse_after": after.rmse,
             "chi2_before": before.chi2, "chi2_after": after.chi2,
             "reduced_chi2_after": after.reduced_chi2, "delta_bic": dbic, "flags": flags, "lrt_p": lrt_p,
@@ -78,7 +92,7 @@ def verdict(study: Study, ranking: list[dict[str, Any]], fits: dict[str, Any], b
     measurement that would tell them apart), or none."""
     warranted = [r for r in ranking if r["warranted"]]
     out: dict[str, Any] = {"ranking": ranking, "verdict": None, "n_points": before.n,
-                           "reduced_chi2_before": before.reduced_chi2, "ambiguous": None,
+                           "reduced_chi2_before": before.reduced_chi2, "ambiguous": None, "implausible": {},
                            "before": before, "fits": fits}  # the fits, for --fidelity full (evidence.full)
     if not warranted:
         out["message"] = "no missing effect is warranted (no candidate pays for its parameters)"
@@ -92,13 +106,34 @@ def verdict(study: Study, ranking: list[dict[str, Any]], fits: dict[str, Any], b
         out["message"] = (f"{best['mechanism']} and {other['mechanism']} explain the data about equally well "
                           f"(Delta BIC {best['delta_bic']:.1f} vs {other['delta_bic']:.1f}); to tell them apart, "
                           f"measure {test['describe']}")
+        out["message"] += "".join(_caution(r, warranted) for r in (best, other))
+        out["implausible"] = {r["mechanism"]: r["implausible"] for r in (best, other) if r["implausible"]}
         return out
     out["verdict"] = best["mechanism"]
     out["message"] = (f"missing effect: {best['mechanism']} (Delta BIC {best['delta_bic']:.1f}, "
                       f"LRT p = {best['lrt_p']:.2g}), rmse {best['rmse_before']:.3g} -> {best['rmse_after']:.3g}")
-    if best["flags"]:  # a fit that ends at a bound, or a parameter the data leave free, weakens the verdict
-        out["message"] += "; " + "; ".join(f"{k} {v.split(':')[0]}" for k, v in best["flags"].items())
+    bounds = {k: split_flag(v)[0] for k, v in best["flags"].items() if split_flag(v)[0]}
+    if bounds:  # a fit that ends at a bound, or a parameter the data leave free, weakens the verdict
+        out["message"] += "; " + "; ".join(f"{k} {v.split(':')[0]}" for k, v in bounds.items())
+    out["message"] += _caution(best, warranted)
+    if best["implausible"]:
+        out["implausible"] = {best["mechanism"]: best["implausible"]}
     return out
+
+
+def _caution(row: dict[str, Any], warranted: list[dict[str, Any]]) -> str:
+    """What the message adds for a named candidate whose fit needs an implausible value (``""`` otherwise): the
+    values, the caution, and the best plausible warranted candidate."""
+    if not row["implausible"]:
+        return ""
+    needs = " and ".join(flag.removeprefix(mech_mod.IMPLAUSIBLE + ": ").replace(" is ", ", ", 1)
+                         for flag in row["implausible"])
+    text = f"; the fit needs an implausible {needs}, so treat {row['mechanism']} with caution"
+    plausible = [r for r in warranted if not r["implausible"]]
+    if plausible and plausible[0] is not row:
+        text += (f" (the best plausible warranted candidate: {plausible[0]['mechanism']}, "
+                 f"Delta BIC {plausible[0]['delta_bic']:.1f})")
+    return text
 
 
 def _shown(value: str, flag: str) -> str:
@@ -107,8 +142,8 @@ def _shown(value: str, flag: str) -> str:
 
 
 def discriminating_measurement(study: Study, fit_a, fit_b) -> dict[str, Any]:
-    """The series condition, closure pressure and time at pressure where two fitted models differ most,
-    relative to that series' typical uncertainty."""
+    """The series condition, closure pressure, time at pressure and quantity (of those the series measured)
+    where two fitted models differ most, relative to that series' typical uncertainty."""
     best = None
     for s in study.series:
         d = s.data
@@ -117,19 +152,19 @@ def discriminating_measurement(study: Study, fit_a, fit_b) -> dict[str, Any]:
             tt = np.full_like(p, t)
             a = predict_series(s, fit_a.mechanisms, fit_a.scales, p, tt)
             b = predict_series(s, fit_b.mechanisms, fit_b.scales, p, tt)
-            scores = []
+            scores = {}
             if d.has_width:
-                scores.append(np.abs(a.width - b.width) / np.nanmedian(d.sigma_width))
+                scores["width"] = np.abs(a.width - b.width) / np.nanmedian(d.sigma_width)
             if d.has_conductivity:
                 rel = np.nanmedian(d.sigma_conductivity / d.conductivity)
-                scores.append(np.abs(np.log(a.conductivity / b.conductivity)) / rel)
-            score = np.max(scores, axis=0)
-            i = int(np.argmax(score))
-            if best is None or score[i] > best["separation_sigma"]:
-                best = {"series": s.name, "closure_pressure_MPa": round(float(p[i]) / 1e6, 2), "time_h": t,
-                        "separation_sigma": float(score[i])}
-    best["describe"] = (f"series {best['series']} at {best['closure_pressure_MPa']:g} MPa after "
-                        f"{best['time_h']:g} h at pressure "
+                scores["conductivity"] = np.abs(np.log(a.conductivity / b.conductivity)) / rel
+            for quantity, score in scores.items():
+                i = int(np.argmax(score))
+                if best is None or score[i] > best["separation_sigma"]:
+                    best = {"series": s.name, "closure_pressure_MPa": round(float(p[i]) / 1e6, 2), "time_h": t,
+                            "quantity": quantity, "separation_sigma": float(score[i])}
+    best["describe"] = (f"the {best['quantity']} of series {best['series']} at {best['closure_pressure_MPa']:g} "
+                        f"MPa after {best['time_h']:g} h at pressure "
                         f"(predictions differ by {best['separation_sigma']:.1f} sigma)")
     return best
 
@@ -139,10 +174,13 @@ JSON_KEYS = ("mechanism", "parameters", "flags", "rmse_before", "rmse_after", "d
 
 def to_json(result: dict[str, Any], fidelity: str = "fast", full: dict[str, Any] | None = None) -> dict[str, Any]:
     """What ``pwf diagnose --json`` prints: the ranking with each candidate's fit flags (``flags``: parameter ->
-    ``at its upper bound`` / ``not identified: ...``, the words the text shows), the verdict and, with
-    ``--fidelity full``, the chain's confirmation (``full``)."""
+    ``at its upper bound`` / ``not identified: ...`` / ``implausible: ...``, a bound flag and a plausibility
+    flag joined by ``; ``, the words the text shows), the verdict (``implausible``: the named candidates' flags
+    of values outside their plausible ranges) and, with ``--fidelity full``, the chain's confirmation
+    (``full``)."""
     out = {"fidelity": fidelity, "ranking": [{k: r[k] for k in JSON_KEYS} for r in result["ranking"]],
-           "verdict": result["verdict"], "ambiguous": result["ambiguous"], "message": result["message"]}
+           "verdict": result["verdict"], "ambiguous": result["ambiguous"],
+           "implausible": result.get("implausible", {}), "message": result["message"]}
     if full is not None:
         out["full"] = full
     if "corrected" in result:  # what the corrected model's chain runs were
@@ -161,5 +199,6 @@ def format_text(result: dict[str, Any]) -> str:
                      f"{r['rmse_after']:11.3g}  {params}")
         lines.extend(f"{'':12s} {key}: {flag}" for key, flag in r.get("flags", {}).items()
                      if flag.startswith("not identified"))  # the reason, once per parameter
+        lines.extend(f"{'':12s} {flag}" for flag in r.get("implausible", []))
     lines.append(result["message"])
     return "\n".join(lines)

@@ -39,6 +39,8 @@ from proppant_wf.errors import CaseError
 from proppant_wf.mechanisms import hooks
 
 ENTRY_POINT_GROUP = "proppant_wf.mechanisms"
+#: The word that starts a parameter's plausibility flag (after its identification flag, if any).
+IMPLAUSIBLE = "implausible"
 BUILTINS = ("embedment", "crushing", "softening", "roughness", "fines", "plasticity", "creep")
 
 
@@ -49,7 +51,10 @@ class Parameter:
     ``dimension`` is a :data:`proppant_wf.case.units.UNITS` dimension (``None``: dimensionless number);
     ``unit`` is the display unit. ``prior`` is ``"uniform"`` or ``"log-uniform"`` over ``bounds``
     (also the scale the fits work in). ``fit``: whether diagnose/calibrate fit it. ``condition``: a
-    condition of the experiment (soak time), read from a study series rather than fitted.
+    condition of the experiment (soak time), read from a study series rather than fitted. ``plausible``
+    (SI, inside ``bounds``) is the range a laboratory specimen can physically have, with its one-line
+    ``plausible_reason``; the bounds stay the fit's box, and a fit outside the plausible range is flagged
+    ``implausible`` (:meth:`Mechanism.implausibility`). ``None``: every value in the bounds is plausible.
     """
 
     name: str
@@ -61,6 +66,8 @@ class Parameter:
     fit: bool = True
     condition: bool = False
     doc: str = ""
+    plausible: tuple[float, float] | None = None
+    plausible_reason: str = ""
 
     @property
     def log(self) -> bool:
@@ -111,6 +118,26 @@ class Mechanism:
     @property
     def fitted(self) -> tuple[Parameter, ...]:
         return tuple(p for p in self.parameters if p.fit and not p.condition)
+
+    def plausible_range(self, name: str, cases=()) -> tuple[float, float, str] | None:
+        """The physically plausible range (SI) of parameter ``name`` and its reason, for a study of ``cases``
+        (its series' cases; a mechanism whose range depends on the specimen overrides this); ``None``: any
+        value inside the bounds is plausible."""
+        p = self.parameter(name)
+        return None if p.plausible is None else (*p.plausible, p.plausible_reason)
+
+    def implausibility(self, name: str, value: float, cases=()) -> str:
+        """``""`` when ``value`` (SI) is plausible for ``cases``, else the flag
+        ``implausible: <mechanism>.<name> = <value> is above|below <limit> (<reason>)``."""
+        found = self.plausible_range(name, cases)
+        if found is None:
+            return ""
+        lo, hi, reason = found
+        p = self.parameter(name)
+        if lo <= value <= hi:
+            return ""
+        side, limit = ("above", hi) if value > hi else ("below", lo)
+        return f"{IMPLAUSIBLE}: {self.name}.{name} = {p.format(value)} is {side} {p.format(limit)} ({reason})"
 
     # -- solver-chain hooks (mechanisms/hooks.py: when the chain calls each, and its data) -------------
     # The hooks a mechanism implements in the solver chain, by name (hooks.CHAIN_HOOKS, or hooks.INTRINSIC

@@ -27,7 +27,10 @@ class Creep(Mechanism):
     name = "creep"
     parameters = (
         Parameter("modulus_ratio", "", (0.05, 1.0), 0.5, "log-uniform", None,
-                  doc="relaxed (long-time) over instantaneous rock modulus, E_inf/E0 of the standard linear solid"),
+                  doc="relaxed (long-time) over instantaneous rock modulus, E_inf/E0 of the standard linear solid",
+                  plausible=(0.2, 1.0),
+                  plausible_reason="standard-linear-solid fits of creep tests on shales and sandstones give relaxed "
+                                   "over instantaneous moduli of about 0.3-0.9"),
         Parameter("retardation_time", "h", (60.0, 1e7), 20 * 3600.0, "log-uniform", "time", fit=False,
                   doc="retardation time tau of the creep compliance J(t) at constant stress"),
     )

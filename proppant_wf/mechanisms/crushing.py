@@ -60,7 +60,11 @@ class Crushing(Mechanism):
     name = "crushing"
     parameters = (
         Parameter("strength", "MPa", (5e6, 1e9), 50e6, "log-uniform", "pressure",
-                  doc="crushing strength of sand grains of radius R_ref (paper Eq. 5)"),
+                  doc="crushing strength of sand grains of radius R_ref (paper Eq. 5)",
+                  plausible=(10e6, 1e9),  # stronger grains just do not crush at a laboratory's stresses
+                  plausible_reason="frac sands have characteristic strengths of tens to a few hundred MPa (API RP "
+                                   "19C sand crush classes 4K-6K psi, paper Table 3 50 MPa, a ceramic 5 times "
+                                   "the sand's), a weaker sand would fail every crush class"),
         Parameter("weibull_modulus", "", (1.0, 1000.0), 3.0, "uniform", None, fit=False,
                   doc="spread of strength over the sand grains and its size dependence"),
         Parameter("ceramic_weibull_modulus", "", (1.0, 1000.0), 10.0, "uniform", None, fit=False,

@@ -36,7 +36,10 @@ class Fines(Mechanism):
     name = "fines"
     parameters = (
         Parameter("fines_yield", "", (1e-5, 0.3), 0.01, "log-uniform", None,
-                  doc="solid volume fraction turned to fines per 100 MPa of grain characteristic stress"),
+                  doc="solid volume fraction turned to fines per 100 MPa of grain characteristic stress",
+                  plausible=(1e-5, 0.05),
+                  plausible_reason="the API RP 19C crush classes allow at most 10 % fines at the class stress, where "
+                                   "grains carry 100-200 MPa: a few per cent per 100 MPa at most"),
         Parameter("size_ratio", "", (0.005, 0.5), 0.05, "log-uniform", None, fit=False,
                   doc="fines diameter over grain diameter"),
         Parameter("crush_fines", "", (0.0, 0.5), 0.1, "uniform", None, fit=False,

@@ -31,7 +31,10 @@ class Plasticity(Mechanism):
     name = "plasticity"
     parameters = (
         Parameter("cohesion", "MPa", (0.5e6, 500e6), 30e6, "log-uniform", "pressure",
-                  doc="Mohr–Coulomb cohesion of the rock face (default: the case's rock)"),
+                  doc="Mohr–Coulomb cohesion of the rock face (default: the case's rock)",
+                  plausible=(1e6, 500e6),  # a stronger rock just does not yield under the grains
+                  plausible_reason="reservoir sandstones and shales have UCS of about 5-300 MPa and c = 0.2-0.35 "
+                                   "UCS at phi = 20-40 deg, a weaker rock would not stand as a laboratory plate"),
         Parameter("constraint", "", (1.0, 6.0), 3.0, "uniform", None, fit=False,
                   doc="hardness over unconfined strength (fast model)"),
     )

@@ -28,7 +28,13 @@ from proppant_wf.physics import surfaces
 HURST = 0.8
 SHORT_CUTOFF = 1.0e-3  # m
 LONG_CUTOFF = 5.0e-3  # m
-SEED_BOTTOM, SEED_TOP = 12, 13  # independent faces (mismatched, as the fast model's extra aperture assumes)
+SEED_BOTTOM, SEED_TOP = 12, 13
+#: Plausible face amplitudes: sawn or polished laboratory plates have an RMS of a few to tens of µm; and a face
+#: whose RMS exceeds half the grain radius no longer holds a monolayer between flat-lying faces (grains drop
+#: into its valleys), so the smallest grain of the study bounds it too (:meth:`Roughness.plausible_range`).
+PREPARED_FACE_RMS = 100e-6  # m
+PREPARED_FACE_REASON = "sawn or polished laboratory plates have an RMS of a few to tens of um"
+GRAIN_RADIUS_SHARE = 0.5  # independent faces (mismatched, as the fast model's extra aperture assumes)
 
 
 def spectrum(amplitude: float) -> surfaces.SelfAffine:
@@ -40,10 +46,25 @@ class Roughness(Mechanism):
     name = "roughness"
     parameters = (
         Parameter("amplitude", "um", (1e-6, 500e-6), 50e-6, "log-uniform", "length",
-                  doc="RMS asperity height of each fracture face"),
+                  doc="RMS asperity height of each fracture face",
+                  plausible=(1e-6, PREPARED_FACE_RMS), plausible_reason=PREPARED_FACE_REASON),
     )
     doc = "Rough faces: extra aperture from face mismatch, fewer load-bearing contacts."
     chain_hooks = (hooks.PLATE_FACES, hooks.CASE)
+
+    def plausible_range(self, name, cases=()):
+        """The amplitude's plausible range: up to the prepared plates' RMS, and up to half the Sauter radius
+        of the study's finest proppant (beyond it the faces would not hold a monolayer between them)."""
+        found = super().plausible_range(name, cases)
+        radii = [_sauter_radius(c) for c in cases]
+        if name != "amplitude" or found is None or not radii:
+            return found
+        lo, hi, reason = found
+        grain_limit = GRAIN_RADIUS_SHARE * min(radii)
+        if grain_limit >= hi:
+            return found
+        return lo, grain_limit, (f"above half the Sauter radius of the study's finest proppant "
+                                 f"({min(radii) * 1e6:.0f} um) the faces would not hold a monolayer between them")
 
     def fast_material(self, state, params):
         a = params["amplitude"]
@@ -70,6 +91,13 @@ class Roughness(Mechanism):
         top = surfaces.self_affine_face(spec, lx, ly, cells, SEED_TOP)
         return dataclasses.replace(faces, bottom=np.asarray(faces.bottom) + bottom,
                                    top=np.asarray(faces.top) + top)
+
+
+def _sauter_radius(case) -> float:
+    """Half the Sauter diameter (m) of a case's proppant (the fast model's grain size)."""
+    from proppant_wf.models.fast import grain_stats  # the fast model imports the mechanisms
+
+    return 0.5 * grain_stats(case.size_distribution)[2]
 
 
 MECHANISM = Roughness

@@ -21,7 +21,10 @@ class Softening(Mechanism):
     name = "softening"
     parameters = (
         Parameter("modulus_ratio", "", (0.005, 1.0), 0.3, "log-uniform", None,
-                  doc="long-soak rock modulus over the unsoaked one"),
+                  doc="long-soak rock modulus over the unsoaked one",
+                  plausible=(0.02, 1.0),
+                  plausible_reason="a soaked sandstone or shale keeps a few per cent of its modulus or more, the "
+                                   "paper's Berea 0.05 (20 GPa to 1 GPa in 21 d), below 2 % it would be a mud"),
         Parameter("time_constant", "d", (3600.0, 1e7), 3 * 86400.0, "log-uniform", "time", fit=False,
                   doc="e-folding time of the softening"),
         Parameter("soak_time", "d", (0.0, 1e8), 0.0, "uniform", "time", condition=True,
