@@ -48,7 +48,10 @@ def write(result: RunResult, views: bool = True) -> None:
     # none changed
     key = data_hash({"stages": {r.name: r.outputs for r in result.records}, "mechanisms": result.mechanisms})
     stamp = root / "results.key"
-    if stamp.exists() and stamp.read_text() == key and all((root / f).exists() for f in RESULT_FILES):
+    # without views an incomplete stamp will do (the evidence loop's cached reruns write nothing)
+    done = {key} if views else {key, key + INCOMPLETE}
+    needed = RESULT_FILES if views else tuple(f for f in RESULT_FILES if not f.startswith("vtk/"))
+    if stamp.exists() and stamp.read_text() in done and all((root / f).exists() for f in needed):
         return
     summary = summarize(result)
     files.write_csv(root / "results.csv", summary)
