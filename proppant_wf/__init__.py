@@ -20,7 +20,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from proppant_wf._version import __version__
-from proppant_wf.api import calibrate, compare, diagnose, load_case, load_study, predict, run
+from proppant_wf.api import calibrate, compare, diagnose, diagnose_design, load_case, load_study, predict, run
 from proppant_wf.errors import (
     CaseError,
     DemError,
@@ -42,7 +42,7 @@ if TYPE_CHECKING:
 
 __all__ = ["Case", "CaseError", "DemError", "FlowError", "InputError", "Mechanism", "Parameter", "Prediction",
            "PwfError", "RockError", "RunResult", "RunSummary", "SolverError", "Study", "StudyError", "__version__",
-           "calibrate", "compare", "diagnose", "load_case", "load_study", "predict", "run"]
+           "calibrate", "compare", "diagnose", "diagnose_design", "load_case", "load_study", "predict", "run"]
 
 # name -> module of the classes imported on first use (each pulls in numpy, scipy or the chain)
 _LAZY = {"Case": "proppant_wf.case", "Mechanism": "proppant_wf.mechanisms", "Parameter": "proppant_wf.mechanisms",

@@ -36,7 +36,7 @@ def test_every_public_name_resolves_and_no_subpackage_shadows_one():
 
     for name in pwf.__all__:
         assert getattr(pwf, name) is not None, name
-    for name in ("load_case", "run", "predict", "load_study", "compare", "diagnose", "calibrate"):
+    for name in ("load_case", "run", "predict", "load_study", "compare", "diagnose", "calibrate", "diagnose_design"):
         assert getattr(pwf, name).__module__ == "proppant_wf.api", name
     from proppant_wf import errors
     from proppant_wf.case import Case
