@@ -3,7 +3,8 @@
 For each hidden effect (``none`` and the mechanisms given) and each seed: ``synth`` makes the study with the
 solver chain (design ``chain``: 5 series on 4 x 4 mm rigid plates, its own pack draw), then the corrected
 model diagnoses it and, with a hidden effect, ``calibrate --add`` adds the true mechanism. One JSON line per
-study goes to ``OUT/rates.jsonl`` (a study already there is skipped, so the script resumes); the table of rates
+study goes to ``OUT/rates.jsonl`` (a study already there is skipped, so the script resumes, and two drivers can share
+one OUT); the table of rates
 is printed at the end. Every study shares one run cache for the corrected model (``OUT/model_runs``): the
 model's own pack draws of a given anchor are run once for all seeds.
 
@@ -60,6 +61,12 @@ def one(out: Path, hidden: str | None, seed: int, pack_seeds: int) -> dict:
     return row
 
 
+def read(log: Path) -> list[dict]:
+    """The studies done so far, one per (hidden, seed) (the first, should two drivers have made one)."""
+    rows = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
+    return list({(r["hidden"], r["seed"]): r for r in reversed(rows)}.values())[::-1]
+
+
 def table(rows: list[dict]) -> str:
     """The rates per hidden effect, in markdown."""
     lines = ["| hidden | seeds | null verdict | hidden ranked first | verdict = hidden | reduced chi2 after in "
@@ -88,18 +95,15 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     log = args.out / "rates.jsonl"
-    rows = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
-    done = {(r["hidden"], r["seed"]) for r in rows}
     for seed in args.seeds:  # seed-major: every effect gets its first seeds early
         for hidden in args.hidden:
-            if (hidden, seed) in done:
+            if (hidden, seed) in {(r["hidden"], r["seed"]) for r in read(log)}:  # (another driver's too)
                 continue
             row = one(args.out, None if hidden == "none" else hidden, seed, args.pack_seeds)
-            rows.append(row)
             with log.open("a") as fh:
                 fh.write(json.dumps(row, default=float) + "\n")
             print(json.dumps({k: row[k] for k in ("hidden", "seed", "verdict", "seconds")}), flush=True)
-    print(table(rows))
+    print(table(read(log)))
     return 0
 
 

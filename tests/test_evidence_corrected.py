@@ -10,6 +10,7 @@ lattice-Boltzmann flow) on a tiny chain-made study.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -25,11 +26,17 @@ from proppant_wf.results.summary import RunSummary
 MPA = 1e6
 DRAW_WIDTH = 8e-6  # m, the stand-in's pack-draw shift of a curve
 DRAW_LOG_K = 0.12
+SANDSTONE_E = 20e9  # Pa, the sandstone_2h preset's modulus
 
 
-def _chain_like(case) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _chain_like(case, softening_power: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(pressures, widths, conductivities) of the stand-in on a chain case: the fast model with the case's
-    own hooks (softening's modulus), biased as the chain is, shifted by the case's pack draw."""
+    own hooks (softening's modulus, its factor raised to ``softening_power``), biased as the chain is, shifted
+    by the case's pack draw."""
+    if softening_power != 1.0:
+        factor = case.rock.youngs_modulus / SANDSTONE_E
+        rock = dataclasses.replace(case.rock, youngs_modulus=SANDSTONE_E * factor ** softening_power)
+        case = dataclasses.replace(case, rock=rock)
     pred = fast.predict(case, case.closure_pressures)
     p = pred.pressure
     draw = np.random.default_rng([case.dem.seed, len(case.proppant.name)]).standard_normal(2)  # a pack per grain
@@ -42,9 +49,10 @@ class StandInChain(full.ChainPredictor):
     """The stand-in chain of this module (counts its runs)."""
 
     runs_made: list[int] = []
+    softening_power = 1.0  # > 1: the stand-in softens more than the fast model for the same modulus ratio
 
     def run_case(self, case, out, mechanisms=None):
-        p, width, cond = _chain_like(case)
+        p, width, cond = _chain_like(case, self.softening_power)
         n = p.size
         self.runs_made.append(n)
         summary = RunSummary.filled(case.name, p, coupled=False, has_flow=True, aperture=width,
@@ -151,6 +159,23 @@ def test_a_hidden_softening_is_found_and_its_fit_moves_the_anchor(tmp_path, stan
     assert lo <= synth.TRUE_PARAMETERS["softening"]["modulus_ratio"] <= hi, (value, lo, hi)
     assert ledger[-1]["fidelity"] == "corrected" and len(model.anchors) >= 2
     assert model.runs_used <= model.max_runs
+
+
+def test_where_the_chain_softens_more_than_the_fast_model_the_moving_anchor_finds_the_chains_value(
+        tmp_path, stand_in, monkeypatch):
+    # the stand-in softens as (its factor)**1.15 where the fast model softens as its factor: the fit on the
+    # fast model corrected at the model without softening lands far from the truth (0.031 for 0.05); the
+    # anchor's moves, and the first-order term between two anchors, bring it to the chain's value
+    monkeypatch.setattr(StandInChain, "softening_power", 1.15)
+    study = synth.make_study(tmp_path, "softening", seed=5, made_by="chain")
+    model = corrected.CorrectedModel(study, tmp_path / "runs")
+    first = model.fixed_fit(study, {}, {}, ["softening"]).intervals["softening.modulus_ratio"]
+    assert not first[1] <= 0.05 <= first[2], first
+    fitted = model.fit(study, {}, {}, ["softening"])
+    value, lo, hi = fitted.intervals["softening.modulus_ratio"]
+    assert len(model.anchors) >= 3 and 0.5 <= fitted.reduced_chi2 <= 2.0, (fitted.reduced_chi2, fitted.notes)
+    assert lo <= 0.05 <= hi, (value, lo, hi)
+    assert model.secant((fitted.mechanisms, fitted.scales)) is not None  # first order at the end
 
 
 def test_the_budget_stops_the_anchor_moving_and_says_so(tmp_path, stand_in):

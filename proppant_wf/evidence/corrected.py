@@ -8,6 +8,12 @@ in the sense of Dakota's hierarchical surrogates)::
     width(theta)  = width_fast(theta) + [width_chain(anchor) - width_fast(anchor)]
     ln K(theta)   = ln K_fast(theta)  + [ln K_chain(anchor)  - ln K_fast(anchor)]
 
+Once the anchor has moved, the correction is first order: interpolated (or extrapolated by up to a step)
+along the segment to the nearest other anchor of the same mechanisms (:meth:`CorrectedModel.secant`), so
+that the corrected model follows the chain's own response to the parameter where the fast model's differs
+(crushing: the fast law breaks too few grains at high pressure). The pack draws are the same at every
+anchor (common random numbers), so the difference between two anchors is smooth.
+
 The chain's value at the anchor is the mean over ``pack_seeds`` draws of the pack (``dem.seed``): a
 small-plate pack is one draw of many, and its draw moves the width and, more, the conductivity - mostly as a
 shift of the whole curve (measured on 4 x 4 mm plates: widths 745 and 762 um at 6.9 MPa, conductivities
@@ -134,6 +140,15 @@ def coordinates(study: Study, mechs: dict[str, dict[str, float]], scales: dict[s
     return out
 
 
+def _fit_scale(coords: list[tuple]) -> np.ndarray:
+    """The coordinates' values in their fit scale (log for log-uniform priors), in units of a lattice cell."""
+    out = []
+    for _name, value, lo, hi, log in coords:
+        f = math.log if log else float
+        out.append((f(max(value, lo)) if log else value) / (TRUST_CELL * (f(hi) - f(lo))))
+    return np.array(out)
+
+
 def snap(study: Study, model: Model) -> tuple[tuple, Model]:
     """The anchor of a model: (its key, the model with every fitted coordinate on the trust-region lattice)."""
     mechs = {k: dict(v) for k, v in model[0].items()}
@@ -225,12 +240,36 @@ class CorrectedModel:
         if self.current is None:
             self.anchor((mechs, scales or {}))
         c = self.anchors[self.current][series.name]
+        dw, dlk = c.width, c.log_conductivity
+        secant = self.secant((mechs, scales or {}))
+        if secant is not None:  # first order: the chain's own slope between two anchors, not the fast model's
+            other, t = secant
+            dw = dw + t * (other[series.name].width - c.width)
+            dlk = dlk + t * (other[series.name].log_conductivity - c.log_conductivity)
         fast = calibrate.predict_series(series, mechs, scales)
-        return dataclasses.replace(fast, fidelity="corrected", width=fast.width + c.width,
-                                   conductivity=fast.conductivity * np.exp(c.log_conductivity),
+        return dataclasses.replace(fast, fidelity="corrected", width=fast.width + dw,
+                                   conductivity=fast.conductivity * np.exp(dlk),
                                    width_covariance=c.width_covariance,
                                    log_conductivity_covariance=c.log_conductivity_covariance,
                                    run={"anchor": self.describe(self.current)})
+
+    def secant(self, model: Model) -> tuple[dict[str, Correction], float] | None:
+        """The first-order term at ``model``: (the nearest other anchor of the same mechanisms, the position
+        ``t`` of the model along the segment from the current anchor to it, ``t`` in [-1, 2]); None before
+        the anchor has moved. The correction is then interpolated (or extrapolated a step) along that
+        segment, so that the corrected model follows the chain's response to the parameter where the fast
+        model's differs (a secant estimate of the first-order correction)."""
+        here = self.anchor_models[self.current]
+        others = [k for k in self.anchors if k != self.current and k[0] == self.current[0]]
+        if not others or tuple(sorted(model[0])) != self.current[0]:  # (a candidate on the model without it)
+            return None
+        x0 = _fit_scale(coordinates(self.study, *here))
+        x = _fit_scale(coordinates(self.study, *model)) - x0
+        near = min(others, key=lambda k: float(np.sum((_fit_scale(coordinates(self.study, *self.anchor_models[k]))
+                                                       - x0) ** 2)))
+        step = _fit_scale(coordinates(self.study, *self.anchor_models[near])) - x0
+        t = float(x @ step / (step @ step)) if step @ step > 0 else 0.0
+        return self.anchors[near], min(max(t, -1.0), 2.0)
 
     def describe(self, key: tuple) -> str:
         """An anchor in words: its model's fitted values."""
@@ -243,30 +282,49 @@ class CorrectedModel:
     def fit(self, study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, float],
             fit_names: list[str]) -> calibrate.FitResult:
         """:func:`calibrate.fit` with the correction anchored at the model given, then moved to the fit's own
-        lattice cell until the fit stays in its anchor's cell (or ``MAX_REFRESH`` moves, or the budget)."""
+        lattice cell until the fit stays in its anchor's cell (or ``MAX_REFRESH`` moves, or the budget).
+
+        A move is accepted only when the chain itself fits better there (the misfit at the new anchor, where
+        the corrected model is the chain, is below the best anchor's so far); a rejected move goes back to
+        the best anchor and refits, the rejected one now informing the first-order term (trust-region model
+        management: a step that the chain does not confirm is not taken)."""
         self.anchor((mechs, scales))
+        best = (self.chain_misfit(study), self.current)
         res = calibrate.fit(study, mechs, scales, fit_names, predict=self)
-        visited = [self.current]
         for _ in range(MAX_REFRESH):
             key, _snapped = snap(study, (res.mechanisms, res.scales))
             if key == self.current:
                 break
-            if key in visited[:-1]:  # back and forth between two cells: keep the nearer anchor, stop
-                res.notes.append(f"the fit moved back to an earlier anchor ({self.describe(key)})")
-                self.anchor((res.mechanisms, res.scales))
-                res = calibrate.fit(study, mechs, scales, fit_names, predict=self)
+            if key in self.anchors:  # back to a cell already run: use the best anchor and stop
+                res = self._refit_at(best[1], study, mechs, scales, fit_names)
                 break
             if not self.anchor((res.mechanisms, res.scales)):
                 res.notes.append(f"the correction stayed at {self.describe(self.current)}: the fit's own anchor "
                                  f"needs more than the {self.max_runs - self.runs_used} solver runs left")
                 break
-            visited.append(self.current)
+            misfit = self.chain_misfit(study)
+            if misfit > best[0]:
+                res = self._refit_at(best[1], study, mechs, scales, fit_names)
+                res.notes.append(f"the move to {self.describe(key)} was not taken: the chain's chi2 there is "
+                                 f"{misfit:.4g}, against {best[0]:.4g}")
+                continue
+            best = (misfit, key)
             res = calibrate.fit(study, mechs, scales, fit_names, predict=self)
         else:
             if snap(study, (res.mechanisms, res.scales))[0] != self.current:
                 res.notes.append(f"the fit had not settled in its anchor's cell after {MAX_REFRESH} moves")
         res.notes.insert(0, f"corrected at {self.describe(self.current)}")
         return res
+
+    def chain_misfit(self, study: Study) -> float:
+        """chi2 of the current anchor's own model, where the corrected model is the chain (the draws' mean)."""
+        r = calibrate.residuals(study, *self.anchor_models[self.current], self)
+        return float(r @ r)
+
+    def _refit_at(self, key: tuple, study: Study, mechs, scales, fit_names) -> calibrate.FitResult:
+        """:func:`calibrate.fit` with the correction of anchor ``key``."""
+        self.current = key
+        return calibrate.fit(study, mechs, scales, fit_names, predict=self)
 
     def fixed_fit(self, study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, float],
                   fit_names: list[str]) -> calibrate.FitResult:
