@@ -291,6 +291,7 @@ class CorrectedModel:
         self.anchor((mechs, scales))
         best = (self.chain_misfit(study), self.current)
         res = calibrate.fit(study, mechs, scales, fit_names, predict=self)
+        own = tuple(sorted(res.mechanisms))  # the fitted model's mechanisms (a candidate's included)
         for _ in range(MAX_REFRESH):
             key, _snapped = snap(study, (res.mechanisms, res.scales))
             if key == self.current:
@@ -304,9 +305,14 @@ class CorrectedModel:
                 break
             misfit = self.chain_misfit(study)
             if misfit > best[0]:
+                note = (f"the move to {self.describe(key)} was not taken: the chain's chi2 there is "
+                        f"{misfit:.4g}, against {best[0]:.4g}")
+                if best[1][0] != own:  # the chain never confirmed the added mechanism: judge it where it was run
+                    res = self._refit_at(key, study, mechs, scales, fit_names)
+                    res.notes.append(note.replace("was not taken", "is where the chain judged the fit"))
+                    break
                 res = self._refit_at(best[1], study, mechs, scales, fit_names)
-                res.notes.append(f"the move to {self.describe(key)} was not taken: the chain's chi2 there is "
-                                 f"{misfit:.4g}, against {best[0]:.4g}")
+                res.notes.append(note)
                 continue
             best = (misfit, key)
             res = calibrate.fit(study, mechs, scales, fit_names, predict=self)

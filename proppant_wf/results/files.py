@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 import platform
 import subprocess
 import time
@@ -129,7 +130,7 @@ def write_csv(path: Path, summary: RunSummary) -> None:
 def write_h5(path: Path, result: RunResult, summary: RunSummary) -> None:
     """``results.h5``: the case (as read and resolved), versions, the pack, the summary table, every DEM step
     (and its coupling history and final plate state) and the rigid-plate reference."""
-    tmp = path.with_name(".results.h5.tmp")
+    tmp = path.with_name(f".results.h5.{os.getpid()}.tmp")  # two processes may write one run's results
     with h5py.File(tmp, "w") as h5:
         h5.attrs["case_yaml"] = yaml.safe_dump(result.case.source, sort_keys=False)
         h5.attrs["case_resolved"] = json.dumps({k: result.case.section(k) for k in (

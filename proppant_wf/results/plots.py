@@ -9,6 +9,7 @@ matplotlib is imported only when a figure is drawn (the Agg backend: no display 
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +48,7 @@ def _pressure_axes(title: str, ylabel: str) -> tuple[Any, Any]:
 def _save(fig: Any, path: Path, dpi: int = 120) -> None:
     """Save a figure atomically (a temporary file renamed into place) and close it."""
     fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp.png")
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")  # two processes may write one run's results
     fig.savefig(tmp, dpi=dpi)
     _pyplot().close(fig)
     tmp.replace(path)
