@@ -37,11 +37,14 @@ def test_diagnose_json_has_the_flags_of_the_text(tmp_path, capsys):
     expected = {r["mechanism"]: r["flags"] for r in diagnose.diagnose(study)["ranking"]}
     assert {name: r["flags"] for name, r in ranking.items()} == expected
     assert ranking["softening"]["flags"]["softening.modulus_ratio"].startswith("not identified: ")
-    assert ranking["roughness"]["flags"]["roughness.amplitude"] == "at its upper bound"
+    rough = ranking["roughness"]["flags"]["roughness.amplitude"]  # at the bound, and beyond sawn plates' RMS
+    assert rough.startswith("at its upper bound; implausible: roughness.amplitude = 500 um is above"), rough
     for key, flag in [(k, f) for r in ranking.values() for k, f in r["flags"].items()]:
-        # the same words as the text: the reason line, or the parameter's parenthesis
-        shown = f"{key}: {flag}" if flag.startswith("not identified") else f"({flag.split(':')[0]})"
-        assert shown in text, (key, flag)
+        # the same words as the text: the reason line, or the parameter's parenthesis (and the implausible
+        # flag on its own line under the row)
+        bound, _, implausible = flag.partition("; ")
+        shown = f"{key}: {bound}" if bound.startswith("not identified") else f"({bound.split(':')[0]})"
+        assert shown in text and implausible in text, (key, flag)
 
 
 # --- run.pvd: one distinct, increasing time per frame ------------------------------------------------------
