@@ -240,8 +240,10 @@ def _fidelity(args: argparse.Namespace, study) -> tuple[str, int | None, Any, An
         return fidelity, None, None, None
     default = full.DEFAULT_MAX_RUNS if fidelity == "full" else corrected.DEFAULT_MAX_RUNS
     max_runs = default if args.max_solver_runs is None else args.max_solver_runs
-    full.check_budget(study, 1, max_runs, args.command) if fidelity == "full" and args.command == "compare" \
-        else full.check_max_runs(max_runs)  # diagnose counts its model variants after the fast ranking
+    if fidelity == "full" and args.command == "compare":
+        full.check_budget(study, 1, max_runs, args.command)
+    else:  # diagnose counts its model variants after the fast ranking
+        full.check_max_runs(max_runs)
     progress = pipeline.Progress(quiet=args.quiet)
     if fidelity == "full":
         return fidelity, max_runs, progress, None

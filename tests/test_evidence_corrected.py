@@ -238,3 +238,11 @@ def test_the_python_api_offers_the_corrected_fidelity(tmp_path, stand_in):
     assert out["entry"]["fidelity"] == "corrected" and out["entry"]["notes"][0].startswith("corrected at")
     with pytest.raises(pwf.CaseError, match="fidelity: 'full'; allowed: fast, corrected"):
         pwf.calibrate(study.path, "fines", fidelity="full")
+
+
+def test_a_hidden_effect_the_chain_design_cannot_run_is_refused_before_any_run(tmp_path, stand_in, capsys):
+    # plasticity needs coupled FE plates; the chain design's are rigid: the data would silently lack it
+    assert cli.main(["synth", str(tmp_path / "s"), "--made-by", "chain", "--hidden", "plasticity"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--hidden: the chain cannot make this design's series" in err
+    assert StandInChain.runs_made == [] and not list((tmp_path / "s").glob("*.csv"))

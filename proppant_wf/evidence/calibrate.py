@@ -127,7 +127,7 @@ def model_state(study: Study) -> tuple[dict[str, dict[str, float]], dict[str, fl
     return mechs, scales, ledger
 
 
-def _spaces(study: Study, mechs, fit_names):
+def fit_spaces(study: Study, mechs, fit_names):
     """Fitted coordinates: (key, lo, hi, log, setter-info)."""
     coords = []
     for name in fit_names:
@@ -152,7 +152,7 @@ def fit(study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, floa
         if name not in mechs:
             mechs[name] = mech_mod.get(name).defaults()
     scales = dict(scales)
-    coords = _spaces(study, mechs, fit_names)
+    coords = fit_spaces(study, mechs, fit_names)
     n = study.n_points
     if not coords:
         r = residuals(study, mechs, scales, predict)

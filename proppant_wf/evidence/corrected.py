@@ -126,17 +126,13 @@ def t_factor(dof: int) -> float:
 
 
 def coordinates(study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, float]) -> list[tuple]:
-    """The model's fitted coordinates: (key, value, lo, hi, log) of each mechanism's fitted parameters and of
-    the study's free scales."""
+    """The model's fitted coordinates as the fits see them (:func:`calibrate.fit_spaces`): (key, value, lo,
+    hi, log) of each mechanism's fitted parameters and of the study's free scales."""
     out = []
-    for name, params in sorted(mechs.items()):
-        mech = mech_mod.get(name)
-        for p in mech.fitted:
-            lo, hi = p.bounds
-            out.append((f"{name}.{p.name}", float(params.get(p.name, p.default)), lo, hi, p.log))
-    for name in study.free:
-        (lo, hi), default, log = FREE_PARAMETERS[name]
-        out.append((name, float(scales.get(name, default)), lo, hi, log))
+    for key, name, pname, lo, hi, log in calibrate.fit_spaces(study, mechs, sorted(mechs)):
+        value = scales.get(pname, FREE_PARAMETERS[pname][1]) if name is None else \
+            mechs[name].get(pname, mech_mod.get(name).parameter(pname).default)
+        out.append((key, float(value), lo, hi, log))
     return out
 
 
@@ -297,7 +293,8 @@ class CorrectedModel:
             if key == self.current:
                 break
             if key in self.anchors:  # back to a cell already run: use the best anchor and stop
-                res = self._refit_at(best[1], study, mechs, scales, fit_names)
+                if self.current != best[1]:  # (after a refused move the fit at the best one is already done)
+                    res = self._refit_at(best[1], study, mechs, scales, fit_names)
                 break
             if not self.anchor((res.mechanisms, res.scales)):
                 res.notes.append(f"the correction stayed at {self.describe(self.current)}: the fit's own anchor "

@@ -112,13 +112,18 @@ def make_study(out_dir: str | Path, hidden: str | None, params: dict[str, float]
         truth[hidden] = {**mech.defaults(), **TRUE_PARAMETERS.get(hidden, {}), **draws, **(params or {})}
     name = name or f"hidden_{hidden or 'none'}_{seed}" + ("_chain" if chain else "")
     predictor = _chain_predictor(out, progress) if chain else None
-    series_yaml = []
-    for i, s in enumerate(design(kind)):
+    blank = []
+    for s in design(kind):
         case = case_mod.from_dict({**_merge(base, s["overrides"]), "name": s["name"]})
         cond = {k: units.parse(v, "time", k) for k, v in s["conditions"].items()}
         p = np.array(s["pressures"]) * 1e6
         t = np.array(s["time_h"], dtype=float)
-        series = Series(s["name"], case, cond, Data(p, t, *(np.full(p.size, np.nan),) * 4))
+        blank.append((s, Series(s["name"], case, cond, Data(p, t, *(np.full(p.size, np.nan),) * 4))))
+    if chain:
+        _refuse_what_the_chain_leaves_out(blank, truth)
+    series_yaml = []
+    for i, (s, series) in enumerate(blank):
+        p, t = series.data.pressure, series.data.time_h
         pred = predictor.predict(series, i, truth, {}, seed=CHAIN_PACK_SEED + seed) if chain else \
             _fast_prediction(series, truth)
         measure = s.get("measure", ("width", "conductivity"))
@@ -142,6 +147,18 @@ def make_study(out_dir: str | Path, hidden: str | None, params: dict[str, float]
     if ledger.exists():
         ledger.unlink()
     return load_study(path)
+
+
+def _refuse_what_the_chain_leaves_out(blank: list, truth: dict[str, dict[str, float]]) -> None:
+    """Refuse (one line, before any run) a hidden effect that the chain would leave out of a series of the
+    design (plasticity between rigid plates): the data would silently lack it."""
+    from proppant_wf.evidence.full import chain_case
+    from proppant_wf.evidence.measurements import StudyError
+
+    for i, (_s, series) in enumerate(blank):
+        left = chain_case(series, truth, {}, i)[1]["not_in_chain"]
+        if left:
+            raise StudyError(f"--hidden: the chain cannot make this design's series {series.name} with it: {left[0]}")
 
 
 def _fast_prediction(series, truth):
