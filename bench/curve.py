@@ -6,7 +6,8 @@ Default: ``cases/ceramic_monolayer_sandstone_2h.yaml`` (the paper-scale 20/40 ce
 coupled FE plates, LB at 0.04 mm); ``--plates 4`` shrinks the plates for a quick look.
 
 The former path is kept selectable through the case's flow section: both in-plane directions and the change
-criterion alone (``flow.directions: [x, y]``, ``flow.error_tolerance: null``). The two runs share one stage
+criterion alone with the index-list bounce-back (``flow.directions: [x, y]``, ``flow.error_tolerance: null``,
+``flow.bounce_back: links``). The two runs share one stage
 store, so the DEM, FE and coupling stages (which this comparison does not change) run once and are counted in
 both totals. Prints the time per part (pack, DEM + coupling per pressure, LB per pressure and direction), the
 ratio of the curves, and k and the widths of both.
@@ -27,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 from proppant_wf import case as case_mod  # noqa: E402
 from proppant_wf.workflow import pipeline  # noqa: E402
 
-FORMER_FLOW = {"directions": ("x", "y"), "error_tolerance": None}
+FORMER_FLOW = {"directions": ("x", "y"), "error_tolerance": None, "bounce_back": "links"}
 
 
 def _case(path: Path, plates_mm: float | None, voxel_mm: float | None) -> case_mod.Case:
@@ -80,7 +81,7 @@ def main() -> None:
         old = pipeline.run(former, root / "former", quiet, stage_store=store)
         dem_seconds = sum(r.seconds for r in old.steps + old.reference) + old.seating.seconds
         new = pipeline.run(case, root / "today", quiet, stage_store=store)
-        t_old = _report("former path (x and y, change criterion 1e-5)", old, dem_seconds)
+        t_old = _report("former path (x and y, change criterion 1e-5, link bounce-back)", old, dem_seconds)
         t_new = _report("today's path (x, estimated error 1e-3)", new, dem_seconds)
     k_ratio = [a.info["k"] / b.info["k"] for a, b in zip(new.flow, old.flow, strict=True)]
     kx_ratio = [a.info["backends"]["lbm"]["kx"] / b.info["backends"]["lbm"]["kx"]

@@ -7,7 +7,9 @@
    write-allocate); D3Q19 moves 19 x 2 values of 8 B per node update (304 B, counted the same way), so the
    bound is bandwidth / 304 B (float64).
 2. Lattice-Boltzmann full-step throughput (MLUPS, boundary handling included) on a paper-scale monolayer pack
-   (size x size x ~35 voxels at 0.02 mm), against that bound.
+   (size x size x ~35 voxels at 0.02 mm), against that bound: the fused bounce-back (today's) and the
+   index-list one (``bounce_back="links"``, the former), each twice in the order links, fused, fused, links,
+   the best of each; the converged k of both on the smaller pack of part 3.
 3. Time to a converged k on a smaller pack: LB against OpenFOAM (same mask), and the warm start at the next
    closure pressure (the same pack 2 % thinner) against a cold start, in steps.
 """
@@ -115,24 +117,38 @@ def main() -> None:
           f"{bound:.0f} MLUPS")
 
     mask = monolayer_mask(args.size, voxel)
-    settings = flow_lbm.FlowSettings(dtype=args.dtype, max_steps=args.steps, tolerance=1e-30,
-                                     check_interval=args.steps)
-    t = time.perf_counter()
-    solver = flow_lbm.LBMFlowSolver(mask, voxel, settings)
-    result = solver.run("x", keep_velocity=False)
-    print(f"LB full step on {mask.shape} (porosity {voxelize.porosity(mask):.2f}): {result.mlups:.1f} MLUPS "
-          f"= {result.mlups / bound:.2f} of the bound (setup {result.setup_s:.1f} s, "
-          f"run {time.perf_counter() - t:.1f} s)")
-    bw_after = bandwidth()
-    print(f"bandwidth again after the LB run: {bw_after / 1e9:.1f} GB/s; ratio against the higher of the two: "
-          f"{result.mlups / (max(bw, bw_after) / BYTES_PER_UPDATE[args.dtype] / 1e6):.2f}")
-    parts = step_profile(solver)
-    print("  per step: " + ", ".join(f"{name} {1e3 * sec:.0f} ms ({solver.n_cells / sec / 1e6:.0f} MLUPS alone)"
-                                     for name, sec in parts.items()))
-    del solver
+    bw_after = 0.0
+    best: dict[str, float] = {}
+    for mode in ("links", "fused", "fused", "links"):  # ABBA: both see the same drift of the machine state
+        settings = flow_lbm.FlowSettings(dtype=args.dtype, max_steps=args.steps, tolerance=1e-30,
+                                         check_interval=args.steps, bounce_back=mode)
+        t = time.perf_counter()
+        solver = flow_lbm.LBMFlowSolver(mask, voxel, settings)
+        result = solver.run("x", keep_velocity=False)
+        print(f"LB full step, bounce-back {mode}, on {mask.shape} (porosity {voxelize.porosity(mask):.2f}): "
+              f"{result.mlups:.1f} MLUPS = {result.mlups / bound:.2f} of the bound (setup {result.setup_s:.1f} s, "
+              f"run {time.perf_counter() - t:.1f} s)")
+        if mode not in best:
+            parts = step_profile(solver)
+            print("  per step: " + ", ".join(f"{name} {1e3 * sec:.0f} ms "
+                                             f"({solver.n_cells / sec / 1e6:.0f} MLUPS alone)"
+                                             for name, sec in parts.items()))
+        best[mode] = max(best.get(mode, 0.0), result.mlups)
+        del solver
+        if not bw_after:
+            bw_after = bandwidth()
+    bw_end = bandwidth()
+    top = max(bw, bw_after, bw_end) / BYTES_PER_UPDATE[args.dtype] / 1e6
+    print(f"bandwidth during the runs: {bw_after / 1e9:.1f} and {bw_end / 1e9:.1f} GB/s; against the highest "
+          f"bound ({top:.0f} MLUPS): links {best['links'] / top:.2f}, fused {best['fused'] / top:.2f} "
+          f"(fused / links {best['fused'] / best['links']:.2f})")
 
     small = monolayer_mask(args.converge_size, voxel)
     lb = flow_lbm.permeability(small, voxel, "x")
+    links = flow_lbm.permeability(small, voxel, "x", settings=flow_lbm.FlowSettings(bounce_back="links"),
+                                  keep_velocity=False)
+    print(f"converged k, fused against links bounce-back: {lb.permeability_m2:.6g} vs {links.permeability_m2:.6g} "
+          f"m2 ({lb.permeability_m2 / links.permeability_m2 - 1:+.1e}), {lb.steps} vs {links.steps} steps")
     of = flow_openfoam.permeability(small, voxel, "x")
     print(f"converged k on {small.shape}: LB {lb.permeability_m2:.4g} m2 in {lb.wall_s + lb.setup_s:.1f} s "
           f"({lb.steps} steps), OpenFOAM {of.permeability_m2:.4g} m2 in {of.wall_s:.1f} s; "

@@ -279,3 +279,52 @@ def test_the_error_estimate_stops_early_with_k_within_its_tolerance() -> None:
     assert run["estimate"].converged and run["estimate"].estimated_error < 1e-3
     assert error < 1e-3 and error < 2.0 * run["estimate"].estimated_error
     assert run["estimate"].steps <= 0.75 * run["change"].steps
+
+
+def _sphere_pack_between_plates(seed: int) -> np.ndarray:
+    """Random overlapping spheres (radius 6 voxels) in a 40 x 36 x 16 grid between the z plates."""
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(0.0, 1.0, (12, 3)) * [40.0, 36.0, 16.0]
+    return solid_mask(centres, np.full(12, 6.0), 40, 36, 1.0, 0.0, 16)
+
+
+@pytest.mark.parametrize("seed", [3, 11])
+def test_fused_and_link_bounce_back_give_the_same_steady_k(seed: int) -> None:
+    """Full-way bounce-back inside the kernels and halfway links put the wall at the same place: the same
+    steady k on a random pack between plates (a channel with a solid slab checks the z plates as well). They
+    differ by 2e-6 where a grain crosses the periodic faces (1e-14 for a sphere clear of them) and by 1.5e-5
+    on the pack, whose three-cell crevice holds a flip-flopping momentum that each scheme reads its own
+    way (:meth:`LBMFlowSolver._advance_and_measure`): far below the 1e-3 to which the chain converges k."""
+    mask = _sphere_pack_between_plates(seed)
+    slab = np.zeros((4, 4, 12), dtype=bool)
+    slab[:, :, -3:] = True  # 9 fluid layers: k = 9^2/12 (1 + 1/(2 9^2)) of the fluid height, over 12 layers
+    for geometry in (mask, slab):
+        k = {bb: permeability(geometry, 1.0, "x", threads=THREADS, bounce_back=bb, tolerance=1e-8,
+                              keep_velocity=False) for bb in ("fused", "links")}
+        print(f"\nfused {k['fused'].permeability_voxel2:.8f} vs links {k['links'].permeability_voxel2:.8f} voxel^2, "
+              f"{k['fused'].steps} vs {k['links'].steps} steps")
+        assert k["fused"].permeability_voxel2 == pytest.approx(k["links"].permeability_voxel2, rel=5e-5)
+    assert k["fused"].permeability_voxel2 == pytest.approx(81 / 12 * (1 + 1 / 162) * 9 / 12, rel=1e-6)
+
+
+def test_fused_warm_start_settles_as_fast_as_the_link_one() -> None:
+    """A warm start of the fused kernels fills each solid cell with what its fluid neighbours send in, so that
+    the walls return the right PDFs from the first step: from its own converged field it settles in as few
+    steps as the halfway links do (without the fill: 370 steps against 270, a jolt at every wall)."""
+    mask = _sphere_pack_between_plates(3)
+    steps = {}
+    for bb in ("fused", "links"):
+        settings = FlowSettings(threads=THREADS, check_interval=50, tolerance=1e-6, bounce_back=bb)
+        solver = LBMFlowSolver(mask, 1.0, settings)
+        cold = solver.run("x")
+        warm = solver.run("x", initial_velocity=cold.velocity, initial_density=cold.density_deviation)
+        assert warm.converged
+        assert warm.permeability_voxel2 == pytest.approx(cold.permeability_voxel2, rel=1e-6)
+        steps[bb] = warm.steps
+    print(f"\nwarm start from the converged field: fused {steps['fused']} steps, links {steps['links']}")
+    assert steps["fused"] <= steps["links"]
+
+
+def test_an_unknown_bounce_back_is_refused() -> None:
+    with pytest.raises(ValueError, match="bounce_back must be 'fused' or 'links'"):
+        FlowSettings(bounce_back="fullway")

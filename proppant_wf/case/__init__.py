@@ -107,7 +107,8 @@ class Flow:
     ``directions`` (a list of x, y; default x only, both report the anisotropy kx/ky), ``dtype`` (LB: float32 |
     float64), ``tolerance``, ``error_tolerance`` (LB: the estimated remaining error of k to stop at), ``max_steps``,
     ``warm_start``, ``enabled``, ``viscosity``, ``fit_voxel``, ``threads`` (LB OpenMP threads, OpenFOAM MPI
-    processes; not part of the stage's hash: k does not depend on it), ``target`` (LB: auto, cpu, gpu).
+    processes; not part of the stage's hash: k does not depend on it), ``target`` (LB: auto, cpu, gpu),
+    ``bounce_back`` (LB: fused | links).
     The flow stage hashes ``dataclasses.asdict`` of this (``threads`` blanked), so its fields and defaults are
     part of every flow stage's identity.
     """
@@ -127,6 +128,9 @@ class Flow:
     fit_voxel: bool = True  # adjust the voxel (<= 5 %) so that both faces lie on voxel boundaries
     threads: int | None = None  # None: every core this process may use
     target: str = "auto"  # LB: cpu, gpu or auto (the GPU when cupy sees one)
+    # LB walls: full-way bounce-back inside the stream-collide kernels (fused) or lbmpy's halfway links, a pass
+    # of their own (links, the former path); the same steady k (chain/flow/lbm.FlowSettings.bounce_back)
+    bounce_back: str = "fused"
     extra: dict[str, Any] = field(default_factory=dict)  # always empty; kept because it is in the stage hash
 
 
@@ -540,7 +544,7 @@ def _coupling(value: Any) -> Coupling:
 
 
 _FLOW_FIELDS = {"enabled", "backend", "voxel", "directions", "dtype", "tolerance", "error_tolerance", "max_steps",
-                "warm_start", "viscosity", "fit_voxel", "threads", "target"}
+                "warm_start", "viscosity", "fit_voxel", "threads", "target", "bounce_back"}
 
 
 def _flow(value: Any) -> Flow:
@@ -564,6 +568,8 @@ def _flow(value: Any) -> Flow:
         kw["dtype"] = _choice(section["dtype"], "flow.dtype", ("float32", "float64"))
     if "target" in section:
         kw["target"] = _choice(section["target"], "flow.target", ("auto", "cpu", "gpu"))
+    if "bounce_back" in section:
+        kw["bounce_back"] = _choice(section["bounce_back"], "flow.bounce_back", ("fused", "links"))
     if "tolerance" in section:
         kw["tolerance"] = _number(section["tolerance"], "flow.tolerance", 1e-9, 1e-2)
     if "error_tolerance" in section:

@@ -98,6 +98,7 @@ log = logging.getLogger("proppant_wf.flow_lbm")
 LOG_FILE = "flow_lbm.log"
 _PDFS = "pdfs"
 _FRACTION = "fraction"
+_SOLID = "solid"
 
 
 # --------------------------------------------------------------------------------------------- settings
@@ -130,6 +131,11 @@ class FlowSettings:
     """Body force per fluid volume (lattice units); ``None`` picks one giving a pore Reynolds number
     near ``reynolds_target`` (results do not depend on it in the Darcy regime)."""
     reynolds_target: float = 0.01
+    bounce_back: str = "fused"
+    """``"fused"``: full-way bounce-back in solid voxels, inside the stream-collide kernels (one sweep per
+    step; the plates' halfway links only); ``"links"``: lbmpy's halfway bounce-back over an index list of
+    every fluid-solid link, a pass of its own (the former path). Both give the same steady state. Gray
+    pore spaces always use ``"links"``."""
     pin_steps: int = 20
     """Warm starts only: steps with the velocity held at the initial field, so that pressure and stresses
     settle before the free run (counted in ``steps``)."""
@@ -147,6 +153,8 @@ class FlowSettings:
             raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
         if self.z_boundary not in ("walls", "periodic"):
             raise ValueError(f"z_boundary must be 'walls' or 'periodic', got {self.z_boundary!r}")
+        if self.bounce_back not in ("fused", "links"):
+            raise ValueError(f"bounce_back must be 'fused' or 'links', got {self.bounce_back!r}")
         if self.target not in ("auto", "cpu", "gpu"):
             raise ValueError(f"target must be 'auto', 'cpu' or 'gpu', got {self.target!r}")
         if not self.tau > 0.5:
@@ -292,7 +300,8 @@ def cpu_kernel_config(dtype: str, threads: int, vector: str | None) -> Any:
     return config
 
 
-def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | None) -> tuple[Any, Any]:
+def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | None,
+                     fused: bool = False) -> tuple[Any, Any]:
     """D3Q19 TRT + Guo stream-collide kernels of lbmpy's in-place AA pattern, ``(even, odd)``, with symbolic
     ``omega_e, omega_o, F_x, F_y, F_z`` on one PDF array.
 
@@ -304,13 +313,26 @@ def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | N
     every cell are its post-collision ones, local, in swapped slots: :meth:`LBMFlowSolver._pdfs` says
     where. The field is generic-sized, so one compiled pair (cached in memory and on disk) serves
     every grid.
+
+    ``fused``: the kernels also take a per-cell field ``solid`` (1 in solid voxels, 0 in fluid), and a
+    solid cell's "collision" reverses its PDFs, ``f*_i = f_-i``: full-way bounce-back inside the
+    stream-collide sweep (:func:`_fused_bounce_back`), so no separate pass over an index list is needed.
     """
-    key = (dtype, target_name, threads, vector)
+    key = (dtype, target_name, threads, vector, fused)
     if key in _KERNEL_CACHE:
         return _KERNEL_CACHE[key]
     _import_lbmpy()
     import sympy as sp
-    from lbmpy import ForceModel, LBMConfig, LBMOptimisation, LBStencil, Method, Stencil, create_lb_function
+    from lbmpy import (
+        ForceModel,
+        LBMConfig,
+        LBMOptimisation,
+        LBStencil,
+        Method,
+        Stencil,
+        create_lb_collision_rule,
+        create_lb_function,
+    )
     from lbmpy.advanced_streaming import Timestep
     from pystencils import CreateKernelConfig, Field, Target
 
@@ -328,9 +350,37 @@ def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | N
             config = CreateKernelConfig(target=Target.CUDA, default_dtype=dtype)
         else:
             config = cpu_kernel_config(dtype, threads, vector)
+        if fused:
+            rule = create_lb_collision_rule(lbm_config=lbm_config, lbm_optimisation=lbm_opt, config=config)
+            solid = Field.create_generic(_SOLID, 3, layout="fzyx", dtype=dtype)
+            lbm_config.collision_rule = _fused_bounce_back(rule, solid.center)
         kernels.append(create_lb_function(lbm_config=lbm_config, lbm_optimisation=lbm_opt, config=config))
     _KERNEL_CACHE[key] = (kernels[0], kernels[1])
     return _KERNEL_CACHE[key]
+
+
+def _fused_bounce_back(rule: Any, solid: Any) -> Any:
+    """The collision rule ``rule`` with full-way bounce-back in cells where ``solid`` is 1.
+
+    Each post-collision PDF becomes ``c_i + solid (f_-i - c_i)``, ``c_i`` the fluid collision (kept as a
+    subexpression so that the blend is not expanded into it): exactly ``c_i`` in fluid (``solid = 0``) and
+    exactly the reversed PDFs in solids. A population that a fluid cell sends into a solid one comes back
+    along the same link one step later than with halfway bounce-back; the steady state, and so k, is the
+    same, with the wall half-way between the cells as before. Solid cells get no force.
+    """
+    import sympy as sp
+    from pystencils import Assignment
+
+    method = rule.method
+    pre, post = method.pre_collision_pdf_symbols, method.post_collision_pdf_symbols
+    stencil = method.stencil
+    fluid = [Assignment(sp.Symbol(f"fluid_{i}"), a.rhs) for i, a in enumerate(rule.main_assignments)]
+    main = []
+    for i, a in enumerate(rule.main_assignments):
+        assert a.lhs == post[i], "lbmpy collision rule in an unexpected order"
+        reverse = pre[stencil.inverse_index(stencil[i])]
+        main.append(Assignment(a.lhs, fluid[i].lhs + solid * (reverse - fluid[i].lhs)))
+    return rule.copy(main, list(rule.subexpressions) + fluid)
 
 
 # lbmpy's Guo force model names its own subexpressions F_x, F_y, F_z: with PSM (which rescales the force)
@@ -498,8 +548,10 @@ class LBMFlowSolver:
             warnings.simplefilter("ignore", FutureWarning)
             warnings.simplefilter("ignore", UserWarning)
             warnings.simplefilter("ignore", DeprecationWarning)
+            self.fused = self.fraction is None and settings.bounce_back == "fused"
             if self.fraction is None:
-                self.kernels = _build_lb_kernel(settings.dtype, self.target_name, self.threads, self.vector)
+                self.kernels = _build_lb_kernel(settings.dtype, self.target_name, self.threads, self.vector,
+                                                fused=self.fused)
             else:
                 self.kernels = _build_gray_kernel(settings.dtype, self.target_name, self.threads, self.vector)
             self.method = self.kernels[0].method
@@ -513,6 +565,8 @@ class LBMFlowSolver:
             self.dh = dh
             if self.fraction is not None:
                 self._set_up_fraction(align)
+            if self.fused:
+                self._set_up_solid(align)
             self._set_up_walls(periodic_z)
         self.stencil = np.array(self.method.stencil, dtype=np.int64)
         # slot of direction i's post-collision PDF in a cell after an even AA step: that of -c_i
@@ -532,9 +586,14 @@ class LBMFlowSolver:
                      "in the AA kernels", partial.size, partial.min(), partial.max())
 
     def _set_up_walls(self, periodic_z: bool) -> None:
-        """Halfway bounce-back on every solid voxel (and the z plates), with a boundary handler of our own."""
+        """Halfway bounce-back on every solid voxel and the z plates, with a boundary handler of our own; with
+        the fused kernels on the z plates alone (none when z is periodic)."""
         from lbmpy.boundaries import NoSlip
         from lbmpy.boundaries.boundaryhandling import LatticeBoltzmannBoundaryHandling
+
+        self.boundary = None
+        if self.fused and periodic_z:
+            return
 
         # A boundary handler of our own with OpenMP on: LatticeBoltzmannStep never threads it. For AA it
         # holds an even and an odd kernel per boundary (which slots the bounce-back reads and writes).
@@ -544,7 +603,9 @@ class LBMFlowSolver:
         # Flags for the whole array including ghost layers: solids wrap around periodically in x, y
         # (and z when periodic); with plates the z ghost layers are solid.
         z_pad = "wrap" if periodic_z else "constant"
-        padded = np.pad(self.mask, ((1, 1), (1, 1), (0, 0)), mode="wrap")
+        # the fused kernels bounce back inside the solid voxels themselves: only the plates are links
+        inner = np.zeros_like(self.mask) if self.fused else self.mask
+        padded = np.pad(inner, ((1, 1), (1, 1), (0, 0)), mode="wrap")
         padded = np.pad(padded, ((0, 0), (0, 0), (1, 1)), mode=z_pad,
                         **({} if periodic_z else {"constant_values": True}))
 
@@ -561,6 +622,17 @@ class LBMFlowSolver:
 
         self.boundary.set_boundary(NoSlip(), mask_callback=solid_at)
         self.boundary.prepare()
+
+    def _set_up_solid(self, align: int | bool) -> None:
+        """The fused kernels' ``solid`` field: 1 in solid voxels, 0 in fluid (ghost layers periodic in x, y;
+        the z ghost layers, never swept, 0)."""
+        self.dh.add_array(_SOLID, values_per_cell=1, dtype=self.settings.dtype, layout="fzyx",
+                          alignment=align, cpu=True, gpu=self.target_name == "gpu")
+        arr = self.dh.cpu_arrays[_SOLID]
+        padded = np.pad(self.mask, ((1, 1), (1, 1), (0, 0)), mode="wrap")
+        arr[...] = np.pad(padded, ((0, 0), (0, 0), (1, 1))).reshape(arr.shape)
+        if self.target_name == "gpu":
+            self.dh.to_gpu(_SOLID)
 
     def _set_up_fraction(self, align: int | bool) -> None:
         """The PSM fraction field B (one value per cell, its ghost layers periodic like the PDFs')."""
@@ -713,6 +785,25 @@ class LBMFlowSolver:
         del j
         if nonequilibrium:
             self._add_nonequilibrium(f, u)
+        if self.fused:
+            self._fill_solid_links(f)
+
+    def _fill_solid_links(self, f: Any) -> None:
+        """Give each solid cell of the fused kernels, along every link from a fluid neighbour, the PDF that the
+        neighbour sends in: what its full-way bounce-back returns next. Without it a warm start's walls
+        return nothing for one step, a jolt at every wall that cost 60 % more steps to settle."""
+        xp = self.xp
+        solid = self._solid_dev
+        fluid = ~solid
+        for j, c in enumerate(self.stencil):
+            if not c.any():
+                continue
+            # the neighbour x + c_j sends f*_{-j} towards x: in its cell, slot j (that of -(-j))
+            sent = f[..., j] * fluid
+            for axis in range(3):
+                if c[axis]:
+                    sent = self._shift(sent, axis, int(c[axis]), 0.0)
+            f[..., self._slot[j]] += xp.where(solid, sent, 0.0)
 
     def _shift(self, a: Any, axis: int, step: int, fill: Any) -> Any:
         """``a`` at the neighbour ``+step`` along ``axis``: periodic, or ``fill`` beyond the z plates."""
@@ -800,13 +891,14 @@ class LBMFlowSolver:
         col = _Collect()
         for prev, kernel in ((Timestep.EVEN, self.kernels[1]), (Timestep.ODD, self.kernels[0])):
             col.calls.append(("sync", self._syncs[prev], {}))
-            # lbmpy's in-place boundary handling refuses fixed call lists; its __call__ picks the kernel of
-            # the previous step's parity through prev_timestep, which is set the same way here
-            self.boundary._prev_timestep = prev
-            try:
-                BoundaryHandling.add_fixed_steps(self.boundary, col)
-            finally:
-                self.boundary._prev_timestep = None
+            if self.boundary is not None:
+                # lbmpy's in-place boundary handling refuses fixed call lists; its __call__ picks the kernel
+                # of the previous step's parity through prev_timestep, which is set the same way here
+                self.boundary._prev_timestep = prev
+                try:
+                    BoundaryHandling.add_fixed_steps(self.boundary, col)
+                finally:
+                    self.boundary._prev_timestep = None
             col.calls.append(("stream-collide", kernel, self.dh.get_kernel_kwargs(kernel, **params)[0]))
         return col.calls
 
@@ -913,11 +1005,9 @@ class LBMFlowSolver:
             n = min(s.check_interval, s.max_steps - steps)
             n += n % 2
             t0 = time.perf_counter()
-            self._advance(calls, n)
-            self._sync_device()
+            u_mean = self._advance_and_measure(calls, n, axis, force)
             t_loop += time.perf_counter() - t0
             steps += n
-            u_mean = self._mean_velocity(axis, force)
             if not math.isfinite(u_mean):
                 raise FloatingPointError(f"LB run along {direction} diverged at step {steps} "
                                          f"(tau {s.tau}, force {force:.3e})")
@@ -937,6 +1027,24 @@ class LBMFlowSolver:
                 converged = True
                 break
         return _SteadyRun(steps, u_mean, rel, converged, t_loop, estimate)
+
+    def _advance_and_measure(self, calls: list[tuple[str, Any, dict]], steps: int, axis: int, force: float
+                             ) -> float:
+        """Advance ``steps`` (even) and return the mean velocity; with the fused kernels, the mean over the last
+        two step pairs. Momentum trapped in a pore with no way through (a crevice closed off by grains)
+        never decays; full-way bounce-back returns it after two steps, not one, so it flips every step pair
+        (halfway: every step, which the pair-by-pair reading never sees). The two-pair mean cancels it: a
+        ±1e-5 swing of <u> on a random sphere pack."""
+        if not self.fused or steps < 4:
+            self._advance(calls, steps)
+            self._sync_device()
+            return self._mean_velocity(axis, force)
+        self._advance(calls, steps - 2)
+        self._sync_device()
+        before = self._mean_velocity(axis, force)
+        self._advance(calls, 2)
+        self._sync_device()
+        return 0.5 * (before + self._mean_velocity(axis, force))
 
     def _result(self, direction: str, force: float, fvec: list[float], run: _SteadyRun, t_pin: float,
                 pin_steps: int, warm: bool, keep_velocity: bool) -> PermeabilityResult:
@@ -1088,7 +1196,8 @@ def read_flow_input(stage_dir: str | Path) -> dict[str, Any]:
     :attr:`FlowSettings.error_tolerance`), ``check_interval`` (100),
     ``max_steps`` (200000), ``dtype`` (``"float64"``), ``viscosity`` (Pa s, default 1e-3), ``density``
     (kg/m^3), ``z_boundary`` (``"walls"``), ``force`` (lattice, default automatic), ``reynolds_target``
-    (0.01), ``pin_steps`` (20), ``threads``, ``target`` (``"auto"``), and ``warm_start``: a previous stage
+    (0.01), ``pin_steps`` (20), ``threads``, ``target`` (``"auto"``), ``bounce_back`` (``"fused"``), and
+    ``warm_start``: a previous stage
     directory (its ``velocity_<dir>.npz`` are used), an npz path with a ``{direction}`` placeholder, or a
     mapping ``{direction: npz path}``. Relative paths are relative to ``stage_dir``.
     """
@@ -1110,7 +1219,7 @@ def _parse_flow_input(raw: dict[str, Any], stage_dir: Path, path: Path) -> dict[
     directions = parse_directions(raw, path)
     known = {"voxel", "directions", "tau", "magic", "tolerance", "error_tolerance", "check_interval", "max_steps",
              "dtype", "viscosity", "density", "z_boundary", "force", "threads", "target", "warm_start",
-             "reynolds_target", "pin_steps"}
+             "reynolds_target", "pin_steps", "bounce_back"}
     unknown = sorted(set(raw) - known)
     if unknown:
         log.warning("%s: ignoring unknown keys %s", path, unknown)
@@ -1128,6 +1237,7 @@ def _parse_flow_input(raw: dict[str, Any], stage_dir: Path, path: Path) -> dict[
         pin_steps=int(raw.get("pin_steps", 20)),
         threads=None if raw.get("threads") is None else int(raw["threads"]),
         target=str(raw.get("target", "auto")),
+        bounce_back=str(raw.get("bounce_back", "fused")),
         viscosity=si("viscosity", "viscosity", 1e-3),
         density=si("density", "density", 1000.0),
     )

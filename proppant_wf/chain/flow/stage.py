@@ -283,6 +283,7 @@ def _solve(sub: Path, backend: str, mask: np.ndarray, fraction: np.ndarray | Non
     if backend == "lbm":
         spec["target"] = flow.target
         spec["error_tolerance"] = flow.error_tolerance
+        spec["bounce_back"] = flow.bounce_back
     # absolute: the backend resolves a relative path against its own stage folder, where a run directory
     # given relative to the working folder (the default runs/<name>) is not
     if backend == "lbm" and flow.warm_start and warm is not None and list(warm.resolve().glob("velocity_*.npz")):
