@@ -123,7 +123,8 @@ def _dolfinx_python(python: str | os.PathLike[str] | None) -> str:
 
 def run_rock_stage(stage_dir: str | os.PathLike[str], python: str | os.PathLike[str] | None = None,
                    timeout: float | None = None) -> dict[str, Any]:
-    """Run ``python -m proppant_wf.chain.rock STAGE_DIR`` in a subprocess and return its output dict.
+    """Run ``python -m proppant_wf.chain.rock STAGE_DIR`` in a subprocess and return its output dict: on a rock
+    server that keeps the plates factorised (:mod:`proppant_wf.chain.rock_server`) unless ``PWF_ROCK_SERVER=0``.
 
     ``python`` names the interpreter with dolfinx (default ``$PWF_DOLFINX_PYTHON``, else
     ``sys.executable``). This package's parent folder is put on the child's PYTHONPATH, so the interpreter
@@ -131,11 +132,17 @@ def run_rock_stage(stage_dir: str | os.PathLike[str], python: str | os.PathLike[
     with its last lines, when the stage exits non-zero, times out after ``timeout`` seconds, or leaves no
     output.
     """
+    from proppant_wf.chain import rock_server
+
     stage_dir = Path(stage_dir)
     py = _dolfinx_python(python)
     env = dict(os.environ)
     package_root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
+    (stage_dir / OUTPUT_NAME).unlink(missing_ok=True)
+    if rock_server.enabled() and rock_server.run_stage(stage_dir, [py, "-m", "proppant_wf.chain.rock"], env,
+                                                       timeout, LOG_NAME, OUTPUT_NAME):
+        return read_rock_output(stage_dir)
     run_solver([py, "-m", "proppant_wf.chain.rock", str(stage_dir)], error=RockError, log=stage_dir / LOG_NAME,
                env=env, timeout=timeout, outputs=[stage_dir / OUTPUT_NAME],
                hint=f"is {py!r} a Python with numpy and dolfinx 0.11 (pip install dolfinx-solver-real)? "
@@ -329,8 +336,76 @@ def _grid_index(coords: np.ndarray, face_x: np.ndarray, face_y: np.ndarray) -> t
     return i, j
 
 
-def solve(inp: dict[str, Any], stage_dir: Path, log: Callable[[str], None] = print) -> dict[str, Any]:
+@dataclass
+class _Prepared:
+    """A plate's mesh, space, supports, form and factorised stiffness: all a load case needs."""
+
+    comm: Any
+    domain: Any
+    space: PlateSpace
+    form: ElasticityForm
+    solver: PlateSolver
+
+
+class PlateCache:
+    """The factorised plates of a rock server (:func:`serve`), by everything in the input except the loads.
+
+    A coupling solves the same plates at every iteration and pressure with new contact loads: the mesh, the
+    supports and the material stay, so the stiffness matrix and its MUMPS factorisation do too. Plastic plates
+    are not kept (their modified Newton belongs to one step). At most ``size`` plates, least recent out.
+    """
+
+    def __init__(self, size: int = 2) -> None:
+        self.size = size
+        self._plates: dict[str, _Prepared] = {}
+
+    @staticmethod
+    def key(inp: dict[str, Any]) -> str | None:
+        """The plate's identity without its loads; ``None`` for a plastic plate (never kept)."""
+        import hashlib
+
+        if "plasticity" in inp:
+            return None
+        digest = hashlib.sha256()
+        for name in sorted(set(inp) - _LOADS):
+            value = np.ascontiguousarray(inp[name]) if isinstance(inp[name], np.ndarray) else inp[name]
+            digest.update(f"{name}={value.tobytes() if isinstance(value, np.ndarray) else repr(value)}".encode())
+        return digest.hexdigest()
+
+    def get(self, key: str | None) -> _Prepared | None:
+        plate = self._plates.pop(key, None) if key else None
+        if plate is not None:
+            self._plates[key] = plate  # most recent last
+        return plate
+
+    def put(self, key: str, plate: _Prepared) -> None:
+        self._plates[key] = plate
+        while len(self._plates) > self.size:
+            oldest = next(iter(self._plates))
+            self._plates.pop(oldest).solver.destroy()
+
+
+_LOADS = {"contact_points", "contact_forces", "patch_radius"}
+
+
+def _prepare(inp: dict[str, Any]) -> _Prepared:
+    """Mesh, function space, supports, the (B-bar for a plastic plate) form and the factorised stiffness."""
+    comm = _import_fenicsx()
+    domain = plate_mesh(comm, inp)
+    space = function_space(domain, inp)
+    bcs = boundary_conditions(domain, space.V, inp)
+    elastic = rock_plastic.Elastic(inp["youngs_modulus"], inp["poisson_ratio"])
+    form = (ElasticityForm(*rock_plastic.bbar_form(domain, space.V, elastic)) if "plasticity" in inp
+            else elasticity_form(domain, space.V, inp["youngs_modulus"], inp["poisson_ratio"]))
+    return _Prepared(comm, domain, space, form, PlateSolver(form, bcs, space, inp["support"], comm))
+
+
+def solve(inp: dict[str, Any], stage_dir: Path, log: Callable[[str], None] = print,
+          cache: PlateCache | None = None) -> dict[str, Any]:
     """Solve the plate for the checked input ``inp`` (see :func:`_read_input`); return the output arrays.
+
+    ``cache`` (a rock server's): reuse the plate's factorisation from an earlier input that differs only in its
+    loads, and keep this one's. The solution is the same to the last bit: the same matrix, factors and loads.
 
     Linear elasticity on Q1 hexahedra (2x2x2 Gauss points), direct MUMPS LU factorisation reused for the
     unit-load self-compliance solve; an input with a ``cohesion`` makes the plate plastic (Drucker–Prager,
@@ -340,19 +415,17 @@ def solve(inp: dict[str, Any], stage_dir: Path, log: Callable[[str], None] = pri
     (the contact loads, then the unit load), post-processing (face fields, von Mises, ParaView file).
     """
     t_start = time.perf_counter()
-    comm = _import_fenicsx()
-    domain = plate_mesh(comm, inp)
-    space = function_space(domain, inp)
-    bcs = boundary_conditions(domain, space.V, inp)
     plastic = "plasticity" in inp  # a plastic plate: elastic B-bar stiffness as the modified Newton's (rock_plastic)
-    elastic = rock_plastic.Elastic(inp["youngs_modulus"], inp["poisson_ratio"])
-    form = (ElasticityForm(*rock_plastic.bbar_form(domain, space.V, elastic)) if plastic
-            else elasticity_form(domain, space.V, inp["youngs_modulus"], inp["poisson_ratio"]))
-    t_forms = time.perf_counter()
-
-    # solve_seconds: matrix assembly, MUMPS factorisation and the solve of the contact load
+    key = cache.key(inp) if cache is not None else None
+    prepared = cache.get(key) if cache is not None else None
+    reused = prepared is not None
     t0 = time.perf_counter()
-    solver = PlateSolver(form, bcs, space, inp["support"], comm)
+    if prepared is None:
+        prepared = _prepare(inp)  # solve_seconds below: with the assembly and the MUMPS factorisation
+        if cache is not None and key is not None:
+            cache.put(key, prepared)
+    comm, domain, space, form, solver = (prepared.comm, prepared.domain, prepared.space, prepared.form,
+                                         prepared.solver)
     points, forces, radius = inp["contact_points"], inp["contact_forces"], inp["patch_radius"]
     if plastic:
         uh, assembled, plastic_out = rock_plastic.solve_contacts(solver, domain, inp, log)
@@ -372,13 +445,15 @@ def solve(inp: dict[str, Any], stage_dir: Path, log: Callable[[str], None] = pri
     dofs = space.V.dofmap.index_map.size_global * space.V.dofmap.index_map_bs
     nx, ny, nz = inp["cells"]
     face_u = out["face_u"]
+    how = ("the factorisation of an earlier load case reused, solve" if reused
+           else "imports+mesh+forms(JIT)+assembly+MUMPS LU+solve")
     log(f"mesh {nx}x{ny}x{nz} Q1 hexes, grading {inp['grading']}, support {inp['support']}, {dofs} dofs; "
-        f"imports+mesh+forms(JIT) {t_forms - t_start:.2f} s, assembly+MUMPS LU+solve {t_solve:.2f} s, "
-        f"stage total {wall:.2f} s")
+        f"{how} {t_solve:.2f} s, stage total {wall:.2f} s")
     log(f"mean contact-face uz {face_mean(space.face_x, space.face_y, face_u[:, :, 2]):.6e} m, "
         f"min uz {face_u[:, :, 2].min():.6e} m, self-compliance {self_compliance:.6e} m/N "
         f"(patch radius {a_med:.3e} m), max face von Mises {von_mises.max():.4e} Pa")
-    solver.destroy()
+    if cache is None or key is None:
+        solver.destroy()
     return out | plastic_out | {"assembled_force": assembled, "self_compliance": self_compliance,
                                 "solve_seconds": t_solve, "wall_seconds": wall, "dofs": dofs,
                                 "von_mises_face": von_mises}
@@ -724,14 +799,22 @@ def run_stage_main(argv: list[str], label: str, files: tuple[str, str], stale: t
                    body: Callable[[Path, Callable[[str], None]], dict[str, Any]]) -> int:
     """A rock stage's command line: ``STAGE_DIR``; ``body(stage_dir, log)`` returns the arrays written to the
     output of ``files`` = (output, log). Exit 0, 2 (bad input, one line) or 1 (a failure: one line naming the
-    log, whose traceback is there); the output and the ``stale`` files are removed first, so that a failed run
-    leaves none looking current."""
-    output, log_name = files
+    log, whose traceback is there); see :func:`run_in_process`."""
     if len(argv) != 1 or not Path(argv[0]).is_dir():
         print(f"usage: python -m proppant_wf.chain.{label.replace(' ', '_')} STAGE_DIR (an existing folder)",
               file=sys.stderr)
         return 2
-    stage_dir = Path(argv[0])
+    code, line = run_in_process(Path(argv[0]), label, files, stale, body)
+    if line:
+        print(line, file=sys.stderr)
+    return code
+
+
+def run_in_process(stage_dir: Path, label: str, files: tuple[str, str], stale: tuple[str, ...],
+                   body: Callable[[Path, Callable[[str], None]], dict[str, Any]]) -> tuple[int, str]:
+    """Run one rock stage in this process: ``(exit code, the one line for a failure)``. The output and the
+    ``stale`` files are removed first, so that a failed run leaves none looking current."""
+    output, log_name = files
     for name in (output, *stale):
         (stage_dir / name).unlink(missing_ok=True)
     with open(stage_dir / log_name, "w", encoding="utf-8") as log_file:
@@ -744,27 +827,47 @@ def run_stage_main(argv: list[str], label: str, files: tuple[str, str], stale: t
         try:
             atomic_save_npz(stage_dir / output, **body(stage_dir, log))
             log(f"wrote {output}")
-            return 0
+            return 0, ""
         except ImportError as exc:
             log(f"ERROR: {exc}\n{traceback.format_exc()}")
-            print(f"{label} stage: cannot import the FEniCSx stack in {sys.executable} ({exc}); install "
-                  f"dolfinx-solver-real there or point {PYTHON_ENV} at a Python that has it", file=sys.stderr)
-            return 1
+            return 1, (f"{label} stage: cannot import the FEniCSx stack in {sys.executable} ({exc}); install "
+                       f"dolfinx-solver-real there or point {PYTHON_ENV} at a Python that has it")
         except RockInputError as exc:
             log(f"ERROR: bad input: {exc}")
-            print(f"{label} stage: bad input in {stage_dir / INPUT_NAME}: {exc}", file=sys.stderr)
-            return 2
+            return 2, f"{label} stage: bad input in {stage_dir / INPUT_NAME}: {exc}"
         except Exception as exc:  # report anything else, with its traceback, in the log
             log(f"ERROR: {type(exc).__name__}: {exc}\n{traceback.format_exc()}")
-            print(f"{label} stage failed: {type(exc).__name__}: {exc} (see {stage_dir / log_name})",
-                  file=sys.stderr)
-            return 1
+            return 1, f"{label} stage failed: {type(exc).__name__}: {exc} (see {stage_dir / log_name})"
+
+
+_STALE = (FIELD_NAME, Path(FIELD_NAME).with_suffix(".h5").name)
+
+
+def serve(requests: Any, replies: Any) -> int:
+    """A rock server (``python -m proppant_wf.chain.rock --serve FD``): one stage folder per line of
+    ``requests``, each run as the one-shot command runs it (its own ``rock.log``, output and exit code), one
+    JSON line ``{"code": .., "line": ..}`` on ``replies`` each. Plates are factorised once
+    (:class:`PlateCache`). Ends at the end of ``requests``."""
+    import json
+
+    cache = PlateCache()
+    for request in requests:
+        stage_dir = Path(request.rstrip("\n"))
+        code, line = run_in_process(stage_dir, "rock", (OUTPUT_NAME, LOG_NAME), _STALE,
+                                    lambda d, log: solve(_read_input(d / INPUT_NAME), d, log, cache))
+        replies.write(json.dumps({"code": code, "line": line}) + "\n")
+        replies.flush()
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: ``python -m proppant_wf.chain.rock STAGE_DIR``; returns the exit code."""
-    return run_stage_main(sys.argv[1:] if argv is None else argv, "rock", (OUTPUT_NAME, LOG_NAME),
-                          (FIELD_NAME, Path(FIELD_NAME).with_suffix(".h5").name),
+    """Entry point: ``python -m proppant_wf.chain.rock STAGE_DIR`` (or ``--serve FD``: :func:`serve`, replies
+    on file descriptor FD, so that what the solvers print cannot mix with them); returns the exit code."""
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) == 2 and args[0] == "--serve" and args[1].isdigit():
+        with os.fdopen(int(args[1]), "w") as replies:
+            return serve(sys.stdin, replies)
+    return run_stage_main(args, "rock", (OUTPUT_NAME, LOG_NAME), _STALE,
                           lambda d, log: solve(_read_input(d / INPUT_NAME), d, log))
 
 

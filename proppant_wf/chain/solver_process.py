@@ -37,8 +37,8 @@ from typing import Any
 
 from proppant_wf.errors import SolverError, log_tail  # log_tail: re-exported, the runner's callers use it
 
-__all__ = ["SolverRun", "run_solver", "kill_group", "log_tail", "child_options", "tracked", "stop_all",
-           "ending_solvers_on_signals"]
+__all__ = ["SolverRun", "run_solver", "kill_group", "log_tail", "child_options", "tracked", "track", "untrack",
+           "stop_all", "ending_solvers_on_signals"]
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 _LIVE: set[subprocess.Popen] = set()  # the solvers running now, from every thread (stop_all ends them)
@@ -89,13 +89,22 @@ def child_options() -> dict[str, Any]:
 @contextlib.contextmanager
 def tracked(proc: subprocess.Popen) -> Iterator[subprocess.Popen]:
     """Count ``proc`` among the running solvers while the block lasts (:func:`stop_all` kills it)."""
-    with _LIVE_LOCK:
-        _LIVE.add(proc)
+    track(proc)
     try:
         yield proc
     finally:
-        with _LIVE_LOCK:
-            _LIVE.discard(proc)
+        untrack(proc)
+
+
+def track(proc: subprocess.Popen) -> None:
+    """Count ``proc`` among the running solvers until :func:`untrack` (a server that outlives one call)."""
+    with _LIVE_LOCK:
+        _LIVE.add(proc)
+
+
+def untrack(proc: subprocess.Popen) -> None:
+    with _LIVE_LOCK:
+        _LIVE.discard(proc)
 
 
 def stop_all() -> int:
