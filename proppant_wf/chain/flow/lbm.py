@@ -574,7 +574,8 @@ class LBMFlowSolver:
         from lbmpy.advanced_streaming import Timestep
 
         self._syncs = {t: self._periodic_sync(t) for t in (Timestep.EVEN, Timestep.ODD)}
-        self._solid_dev = self.xp.asarray(self.mask)
+        # the per-cell arrays of the solver are in the PDF slices' memory order, x fastest (see _momentum)
+        self._solid_dev = self.xp.asfortranarray(self.xp.asarray(self.mask))
         self._force_names = ("F_x", "F_y", "F_z") if self.fraction is None else _GRAY_FORCE
         self.setup_s = time.perf_counter() - t0
         log.info("LB setup %s on %s: %d threads, vector %s, dtype %s, porosity %.4f, d_h %.2f voxels, %.1f s",
@@ -643,7 +644,7 @@ class LBMFlowSolver:
         arr[...] = np.pad(self.fraction, 1, mode="wrap").reshape(arr.shape)
         if self.target_name == "gpu":
             self.dh.to_gpu(_FRACTION)
-        self._fraction_dev = self.xp.asarray(self.fraction)
+        self._fraction_dev = self.xp.asfortranarray(self.xp.asarray(self.fraction))
 
     def _periodic_sync(self, timestep: Any) -> Any:
         """Periodic ghost-layer copy after an AA step of parity ``timestep`` (lbmpy's communication slices).
@@ -689,7 +690,8 @@ class LBMFlowSolver:
         (float64), after an even number of steps."""
         xp = self.xp
         f = self._inner(self._pdfs())
-        j = xp.zeros(self.shape, dtype=np.float64)
+        # in the PDF slices' own memory order (x fastest): numpy then streams through both, not across
+        j = xp.zeros(self.shape, dtype=np.float64, order="F")
         for i, c in enumerate(self.stencil[:, component]):
             if c > 0:
                 j += f[..., self._slot[i]]
@@ -741,7 +743,7 @@ class LBMFlowSolver:
     def density_deviation(self) -> np.ndarray:
         """``rho - 1`` (lattice pressure ``c_s^2 (rho - 1)``) ``(nx, ny, nz)`` float32, zero in solids."""
         f = self._inner(self._pdfs())
-        drho = self.xp.zeros(self.shape, dtype=np.float64)
+        drho = self.xp.zeros(self.shape, dtype=np.float64, order="F")
         for i in range(f.shape[-1]):
             drho += f[..., i]
         drho[self._solid_dev] = 0.0
@@ -764,14 +766,14 @@ class LBMFlowSolver:
         arr[...] = 0.0  # zero-centred storage: 0 is the rest state
         if velocity is None:
             return
-        u = xp.asarray(velocity, dtype=np.float64).copy()
+        u = xp.array(velocity, dtype=np.float64, order="F")  # a copy, each component x-fastest
         if u.shape != self.shape + (3,):
             raise ValueError(f"initial velocity has shape {u.shape}, expected {self.shape + (3,)}")
         u[self._solid_dev] = 0.0
         fl = ~self._solid_dev
         drho: Any = 0.0
         if density_deviation is not None:
-            drho = xp.asarray(density_deviation, dtype=np.float64).copy()
+            drho = xp.array(density_deviation, dtype=np.float64, order="F")
             if drho.shape != self.shape:
                 raise ValueError(f"initial density has shape {drho.shape}, expected {self.shape}")
             drho[self._solid_dev] = 0.0
@@ -846,17 +848,22 @@ class LBMFlowSolver:
         """Mei et al. (2006)-style consistent initialisation: step while resetting the momentum of fluid
         cells to ``target`` after each step pair, so pressure and stresses adapt to the given velocity
         without the slow mean-flow mode being excited. ``target`` is the post-collision momentum."""
+        xp = self.xp
         weights = [3.0 * float(w) for w in self.method.weights]
+        # every array in the PDF slices' memory order (x fastest; see _momentum), the fluid as a factor
+        fluid = xp.asfortranarray((~self._solid_dev).astype(np.float64))
+        goal = [xp.asfortranarray(target[..., d]) for d in range(3)]
         for _ in range(pairs):
             self._advance(calls, 2)
             f = self._inner(self._pdfs())
-            dj = [target[..., d] - self._momentum(d) for d in range(3)]
+            dj = [goal[d] - self._momentum(d) for d in range(3)]
             for d in range(3):
-                dj[d][self._solid_dev] = 0.0
+                dj[d] *= fluid
             # f_i += 3 w_i c_i . dj changes the first moment by dj and leaves density and stresses alone
             for i, c in enumerate(self.stencil):
-                if c.any():
-                    f[..., self._slot[i]] += weights[i] * (c[0] * dj[0] + c[1] * dj[1] + c[2] * dj[2])
+                slot = f[..., self._slot[i]]
+                for d in np.flatnonzero(c):
+                    slot += (weights[i] * float(c[d])) * dj[d]
 
     def _equilibrium_terms(self) -> list[Any]:
         """lbmpy's own (zero-centred, incompressible) equilibrium per direction as numpy callables
