@@ -44,6 +44,19 @@ def test_the_face_amplitude_is_bounded_by_the_plates_and_by_half_the_finest_grai
     assert calibrate.split_flag("at its lower bound") == ("at its lower bound", "")
 
 
+def test_faces_a_case_names_rough_widen_the_plausible_amplitude_up_to_the_grain_limit():
+    rough = mech_mod.get("roughness")
+    rough_faces = {"type": "self_affine", "rms": "140 um", "hurst": 0.8, "short_cutoff": "1 mm"}
+    named = case.from_dict({**synth.BASE_CASE, "name": "r", "surface": rough_faces})
+    lo, hi, reason = rough.plausible_range("amplitude", [named])
+    assert hi == pytest.approx(140e-6) and "surface:" in reason
+    assert rough.implausibility("amplitude", 120e-6, [named]) == ""
+    plain = case.from_dict({**synth.BASE_CASE, "name": "p"})
+    assert rough.implausibility("amplitude", 120e-6, [plain]).startswith("implausible: ")
+    fine = case.from_dict({**synth.BASE_CASE, "proppant": {"type": "sand", "sieve": "100"}, "name": "f"})
+    assert rough.plausible_range("amplitude", [named, fine])[1] < 50e-6  # the grains still bound it
+
+
 def test_a_hidden_effect_at_a_plausible_value_gets_no_implausible_flag(tmp_path):
     study = synth.make_study(tmp_path, "roughness", seed=0)  # amplitude 40 um between sawn plates
     result = diagnose.diagnose(study)

@@ -53,16 +53,20 @@ class Roughness(Mechanism):
     chain_hooks = (hooks.PLATE_FACES, hooks.CASE)
 
     def plausible_range(self, name, cases=()):
-        """The amplitude's plausible range: up to the prepared plates' RMS, and up to half the Sauter radius
-        of the study's finest proppant (beyond it the faces would not hold a monolayer between them)."""
+        """The amplitude's plausible range: up to the prepared plates' RMS, or the RMS of rough faces that a
+        case of the study names (its ``surface:``) where that is larger, and up to half the Sauter radius of
+        the study's finest proppant (beyond it the faces would not hold a monolayer between them)."""
         found = super().plausible_range(name, cases)
         radii = [_sauter_radius(c) for c in cases]
         if name != "amplitude" or found is None or not radii:
             return found
         lo, hi, reason = found
+        named = [c.surface.rms for c in cases if c.surface.type == "self_affine" and c.surface.rms]
+        if named and max(named) > hi:
+            hi, reason = max(named), f"the study's own faces (surface:) have an RMS of {max(named) * 1e6:.0f} um"
         grain_limit = GRAIN_RADIUS_SHARE * min(radii)
         if grain_limit >= hi:
-            return found
+            return lo, hi, reason
         return lo, grain_limit, (f"above half the Sauter radius of the study's finest proppant "
                                  f"({min(radii) * 1e6:.0f} um) the faces would not hold a monolayer between them")
 
