@@ -127,3 +127,20 @@ def test_design_cli_prints_one_json_object_and_refuses_other_fidelities_in_one_l
         assert cli.main(["diagnose", str(EXAMPLE), "--design", "--fidelity", fidelity]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "--design" in err and "--fidelity fast" in err
+
+
+def test_a_free_scale_beyond_its_plausible_range_is_flagged_as_a_mechanism_parameter_is():
+    """A conductivity scale of 4 (the lab's conductivity four times the model's) is a finding to doubt, not a
+    calibration: flagged, with the reason, after any bound flag; inside the range, nothing."""
+    study = SimpleNamespace(series=[SimpleNamespace(case=case.from_dict({**synth.BASE_CASE, "name": "c"}))])
+    result = calibrate.FitResult({}, {"conductivity_scale": 4.0, "rock_modulus_scale": 1.2}, 10.0, 12, 2)
+    result.intervals = {"conductivity_scale": (4.0, 3.5, 4.6), "rock_modulus_scale": (1.2, 0.9, 1.6)}
+    result.flags = {"conductivity_scale": "at its upper bound"}
+    calibrate._plausibility(result, study)
+    ident, flag = calibrate.split_flag(result.flags["conductivity_scale"])
+    assert ident == "at its upper bound"
+    assert flag.startswith("implausible: conductivity_scale = 4 is above 2 (") and "laboratories" in flag
+    assert "rock_modulus_scale" not in result.flags
+    entry = calibrate._entry("x", result, 0.0)
+    assert entry["parameters"]["conductivity_scale"]["display"] == \
+        "4 (at its upper bound) (implausible: above 2 (" + flag.split(" (", 1)[1] + ")"

@@ -19,7 +19,7 @@ from scipy.linalg import solve_triangular
 from scipy.optimize import least_squares
 
 from proppant_wf import mechanisms as mech_mod
-from proppant_wf.evidence.measurements import FREE_PARAMETERS, Series, Study
+from proppant_wf.evidence.measurements import FREE_PARAMETERS, FREE_PLAUSIBLE, Series, Study
 from proppant_wf.models import fast
 
 START_FRACTIONS = (0.25, 0.75)
@@ -193,17 +193,27 @@ def fit(study: Study, mechs: dict[str, dict[str, float]], scales: dict[str, floa
 
 
 def _plausibility(result: FitResult, study: Study) -> None:
-    """Add each fitted mechanism parameter's ``implausible: ...`` flag (the mechanism's plausible range for the
-    study's specimens) after its identification flag; a parameter the data leave free has no value to judge."""
+    """Add each fitted parameter's ``implausible: ...`` flag (a mechanism's plausible range for the study's
+    specimens; a free scale's :data:`FREE_PLAUSIBLE`) after its identification flag; a parameter the data
+    leave free has no value to judge."""
     cases = [s.case for s in study.series]
     for key, (value, _lo, _hi) in result.intervals.items():
         name, _, pname = key.partition(".")
         known = result.flags.get(key, "")
-        if not pname or known.startswith("not identified"):
+        if known.startswith("not identified"):
             continue
-        flag = mech_mod.get(name).implausibility(pname, value, cases)
+        flag = mech_mod.get(name).implausibility(pname, value, cases) if pname else _free_implausibility(key, value)
         if flag:
             result.flags[key] = f"{known}; {flag}" if known else flag
+
+
+def _free_implausibility(name: str, value: float) -> str:
+    """A free scale's ``implausible: ...`` flag outside its :data:`FREE_PLAUSIBLE` range (``""`` inside)."""
+    lo, hi, reason = FREE_PLAUSIBLE[name]
+    if lo <= value <= hi:
+        return ""
+    side, limit = ("above", hi) if value > hi else ("below", lo)
+    return f"{mech_mod.IMPLAUSIBLE}: {name} = {value:.4g} is {side} {limit:.4g} ({reason})"
 
 
 def split_flag(flag: str) -> tuple[str, str]:

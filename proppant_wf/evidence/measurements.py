@@ -47,6 +47,14 @@ FREE_PARAMETERS = {
     "conductivity_scale": ((0.1, 10.0), 1.0, True),
     "rock_modulus_scale": ((0.1, 10.0), 1.0, True),
 }
+#: The free scales' plausible ranges and their reasons (engineering judgement, stated): a fit beyond them gets
+#: the same ``implausible: ...`` flag as a mechanism parameter outside its range.
+FREE_PLAUSIBLE = {
+    "conductivity_scale": (0.5, 2.0, "conductivities of one proppant measured to API RP 19D in different "
+                                     "laboratories differ by up to about a factor of two"),
+    "rock_modulus_scale": (1.0 / 3.0, 3.0, "a rock's static and dynamic Young's moduli, and moduli measured on "
+                                           "different cores, differ by up to about a factor of three"),
+}
 CONDITIONS = {"soak_time": "time"}
 
 _MDFT = units.UNITS["conductivity"]["mD*ft"]
