@@ -46,6 +46,7 @@ from pathlib import Path
 # pystencils reads its cache directory when it is imported: set the default before any import of it.
 os.environ.setdefault("XDG_CACHE_HOME", str(Path.home() / ".cache" / "proppant_wf"))
 
+import dataclasses  # noqa: E402
 import logging  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
@@ -946,8 +947,9 @@ class LBMFlowSolver:
         calls = self._build_calls(params)
         pin_steps, t_pin = self._warm_start_pin(calls, initial_velocity, axis, force)
         run = self._steady_state(calls, direction, axis, force, pin_steps, warm=initial_velocity is not None)
+        run, velocity = self._two_pair_field(calls, axis, force, fvec, run)
         result = self._result(direction, force, fvec, run, t_pin, pin_steps, initial_velocity is not None,
-                              keep_velocity)
+                              keep_velocity, velocity)
         level = logging.INFO if run.converged else logging.WARNING
         log.log(level, "%s: k = %.6e m^2 (%.6g voxel^2), porosity %.4f, Re %.2e, %d steps, converged %s, "
                 "%.1f s, %.1f MLUPS", direction, result.permeability_m2, result.permeability_voxel2, self.porosity,
@@ -1053,13 +1055,31 @@ class LBMFlowSolver:
         self._sync_device()
         return 0.5 * (before + self._mean_velocity(axis, force))
 
+    def _two_pair_field(self, calls: list[tuple[str, Any, dict]], axis: int, force: float, fvec: list[float],
+                        run: _SteadyRun) -> tuple[_SteadyRun, np.ndarray]:
+        """The converged velocity field; with the fused kernels the mean over this step pair and the next, and
+        ``<u>`` over the same two, so that the field written and the k reported agree (the flip-flop of
+        :meth:`_advance_and_measure` moved one pair's field mean 8.5e-5 off on a small pack)."""
+        velocity = self.velocity_field(fvec)
+        if not self.fused:
+            return run, velocity
+        before = self._mean_velocity(axis, force)
+        t0 = time.perf_counter()
+        self._advance(calls, 2)
+        self._sync_device()
+        t_loop = run.t_loop + time.perf_counter() - t0
+        velocity += self.velocity_field(fvec)
+        velocity *= 0.5
+        u_mean = 0.5 * (before + self._mean_velocity(axis, force))
+        return dataclasses.replace(run, steps=run.steps + 2, u_mean=u_mean, t_loop=t_loop), velocity
+
     def _result(self, direction: str, force: float, fvec: list[float], run: _SteadyRun, t_pin: float,
-                pin_steps: int, warm: bool, keep_velocity: bool) -> PermeabilityResult:
-        """Darcy's law on the converged mean velocity, with the run's diagnostics and (optionally) its fields."""
+                pin_steps: int, warm: bool, keep_velocity: bool, vel: np.ndarray) -> PermeabilityResult:
+        """Darcy's law on the converged mean velocity, with the run's diagnostics and (optionally) its fields
+        (``vel``: the converged velocity field, :meth:`_two_pair_field`)."""
         s = self.settings
         u_mean, steps, t_loop = run.u_mean, run.steps, run.t_loop
         k_lu = s.nu * u_mean / force  # Darcy with rho = 1: mu = nu
-        vel = self.velocity_field(fvec)
         umax = float(np.sqrt(np.einsum("...i,...i->...", vel, vel).max()))
         u_pore = u_mean / self.porosity
         d_h = self.d_h if math.isfinite(self.d_h) else float(min(self.shape))
