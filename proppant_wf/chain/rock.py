@@ -139,7 +139,6 @@ def run_rock_stage(stage_dir: str | os.PathLike[str], python: str | os.PathLike[
     env = dict(os.environ)
     package_root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
-    (stage_dir / OUTPUT_NAME).unlink(missing_ok=True)
     if rock_server.enabled() and rock_server.run_stage(stage_dir, [py, "-m", "proppant_wf.chain.rock"], env,
                                                        timeout, LOG_NAME, OUTPUT_NAME):
         return read_rock_output(stage_dir)
@@ -368,8 +367,9 @@ class PlateCache:
             return None
         digest = hashlib.sha256()
         for name in sorted(set(inp) - _LOADS):
-            value = np.ascontiguousarray(inp[name]) if isinstance(inp[name], np.ndarray) else inp[name]
-            digest.update(f"{name}={value.tobytes() if isinstance(value, np.ndarray) else repr(value)}".encode())
+            value = inp[name]
+            text = np.ascontiguousarray(value).tobytes() if isinstance(value, np.ndarray) else repr(value).encode()
+            digest.update(name.encode() + b"=" + text)
         return digest.hexdigest()
 
     def get(self, key: str | None) -> _Prepared | None:

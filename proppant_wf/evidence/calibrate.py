@@ -202,18 +202,10 @@ def _plausibility(result: FitResult, study: Study) -> None:
         known = result.flags.get(key, "")
         if known.startswith("not identified"):
             continue
-        flag = mech_mod.get(name).implausibility(pname, value, cases) if pname else _free_implausibility(key, value)
+        flag = mech_mod.get(name).implausibility(pname, value, cases) if pname else \
+            mech_mod.implausible_flag(key, value, FREE_PLAUSIBLE[key])
         if flag:
             result.flags[key] = f"{known}; {flag}" if known else flag
-
-
-def _free_implausibility(name: str, value: float) -> str:
-    """A free scale's ``implausible: ...`` flag outside its :data:`FREE_PLAUSIBLE` range (``""`` inside)."""
-    lo, hi, reason = FREE_PLAUSIBLE[name]
-    if lo <= value <= hi:
-        return ""
-    side, limit = ("above", hi) if value > hi else ("below", lo)
-    return f"{mech_mod.IMPLAUSIBLE}: {name} = {value:.4g} is {side} {limit:.4g} ({reason})"
 
 
 def split_flag(flag: str) -> tuple[str, str]:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import importlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
 from typing import Any
@@ -97,6 +98,17 @@ class Parameter:
         return si
 
 
+def implausible_flag(label: str, value: float, plausible: tuple[float, float, str],
+                     show: Callable[[float], str] = lambda x: f"{x:.4g}") -> str:
+    """``""`` when ``value`` lies in ``plausible`` = (low, high, reason), else the flag
+    ``implausible: <label> = <value> is above|below <limit> (<reason>)`` (values written by ``show``)."""
+    lo, hi, reason = plausible
+    if lo <= value <= hi:
+        return ""
+    side, limit = ("above", hi) if value > hi else ("below", lo)
+    return f"{IMPLAUSIBLE}: {label} = {show(value)} is {side} {show(limit)} ({reason})"
+
+
 class Mechanism:
     """Base class: override the hooks the effect needs; every hook defaults to doing nothing."""
 
@@ -132,12 +144,7 @@ class Mechanism:
         found = self.plausible_range(name, cases)
         if found is None:
             return ""
-        lo, hi, reason = found
-        p = self.parameter(name)
-        if lo <= value <= hi:
-            return ""
-        side, limit = ("above", hi) if value > hi else ("below", lo)
-        return f"{IMPLAUSIBLE}: {self.name}.{name} = {p.format(value)} is {side} {p.format(limit)} ({reason})"
+        return implausible_flag(f"{self.name}.{name}", value, found, self.parameter(name).format)
 
     # -- solver-chain hooks (mechanisms/hooks.py: when the chain calls each, and its data) -------------
     # The hooks a mechanism implements in the solver chain, by name (hooks.CHAIN_HOOKS, or hooks.INTRINSIC

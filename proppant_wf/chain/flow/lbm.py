@@ -335,7 +335,7 @@ def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | N
         create_lb_function,
     )
     from lbmpy.advanced_streaming import Timestep
-    from pystencils import CreateKernelConfig, Field, Target
+    from pystencils import Field
 
     omega_e, omega_o = sp.symbols("omega_e omega_o")
     force = sp.symbols("F_x F_y F_z")
@@ -347,10 +347,7 @@ def _build_lb_kernel(dtype: str, target_name: str, threads: int, vector: str | N
                                compressible=False, zero_centered=True, field_name=_PDFS,
                                streaming_pattern="aa", timestep=timestep)
         lbm_opt = LBMOptimisation(symbolic_field=pdfs)
-        if target_name == "gpu":
-            config = CreateKernelConfig(target=Target.CUDA, default_dtype=dtype)
-        else:
-            config = cpu_kernel_config(dtype, threads, vector)
+        config = _kernel_config(dtype, target_name, threads, vector)
         if fused:
             rule = create_lb_collision_rule(lbm_config=lbm_config, lbm_optimisation=lbm_opt, config=config)
             solid = Field.create_generic(_SOLID, 3, layout="fzyx", dtype=dtype)
