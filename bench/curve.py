@@ -6,8 +6,9 @@ Default: ``cases/ceramic_monolayer_sandstone_2h.yaml`` (the paper-scale 20/40 ce
 coupled FE plates, LB at 0.04 mm); ``--plates 4`` shrinks the plates for a quick look.
 
 The former path is kept selectable through the case's flow section: both in-plane directions and the change
-criterion alone with the index-list bounce-back (``flow.directions: [x, y]``, ``flow.error_tolerance: null``,
-``flow.bounce_back: links``), and the rock stages in a fresh process each (``PWF_ROCK_SERVER=0``). The
+criterion alone with the index-list bounce-back at the former fixed relaxation time (``flow.directions: [x, y]``,
+``flow.error_tolerance: null``, ``flow.bounce_back: links``, ``flow.relaxation_time: 1.5``), and the rock and LB
+stages in a fresh process each (``PWF_SOLVER_SERVERS=0``). The
 two runs have stores of their own, so each runs its DEM, FE and coupling stages. Prints the time per part
 (pack, DEM + coupling per pressure, LB per pressure and direction), the
 ratio of the curves, and k and the widths of both. ``--fine-voxel 0.02`` adds today's path at the paper's
@@ -28,10 +29,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from proppant_wf import case as case_mod  # noqa: E402
-from proppant_wf.chain import rock_server  # noqa: E402
+from proppant_wf.chain import solver_server  # noqa: E402
 from proppant_wf.workflow import pipeline  # noqa: E402
 
-FORMER_FLOW = {"directions": ("x", "y"), "error_tolerance": None, "bounce_back": "links"}
+FORMER_FLOW = {"directions": ("x", "y"), "error_tolerance": None, "bounce_back": "links", "relaxation_time": 1.5}
 
 
 def _case(path: Path, plates_mm: float | None, voxel_mm: float | None) -> case_mod.Case:
@@ -90,15 +91,15 @@ def main() -> None:
         root = args.out or Path(tmp)
         store = root / "stages"
         quiet = pipeline.Progress(quiet=True)
-        os.environ[rock_server.ENV] = "0"  # the former path: a fresh rock process per plate and iteration
+        os.environ[solver_server.ENV] = "0"  # the former path: a fresh process per rock and LB stage
         try:
             old = pipeline.run(former, root / "former", quiet, stage_store=root / "stages_former")
         finally:
-            os.environ.pop(rock_server.ENV)
+            os.environ.pop(solver_server.ENV)
         new = pipeline.run(case, root / "today", quiet, stage_store=store)
-        t_old = _report("former path (x and y, change criterion 1e-5, link bounce-back, a rock process per solve)",
+        t_old = _report("former path (x and y, change criterion 1e-5, link bounce-back, tau 1.5, a process per solve)",
                         old)
-        t_new = _report("today's path (x, estimated error 1e-3, rock servers)", new)
+        t_new = _report("today's path (x, estimated error 1e-3, fused, tau per pore space, solver servers)", new)
         if args.fine_voxel:
             fine_case = dataclasses.replace(case, flow=dataclasses.replace(case.flow, voxel=args.fine_voxel * 1e-3))
             fine = pipeline.run(fine_case, root / "today_fine", quiet, stage_store=store)

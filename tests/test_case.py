@@ -163,12 +163,13 @@ def test_flow_section_becomes_si_controls():
 def test_default_flow_controls_and_flow_section_are_unchanged():
     """The flow stage hashes asdict(controls): the default case's flow stages keep their hashes (changed once, on
     purpose: conductivity along x only by default, as API RP 19D measures it, and once for the bounce-back
-    fused into the LB kernels, which moves k within its convergence tolerance — issue 14)."""
+    fused into the LB kernels, and once for the relaxation time chosen per pore space; each moves k within its
+    convergence tolerance — issue 14)."""
     case = case_mod.from_dict({})
     assert dataclasses.asdict(case.flow) == {
         "enabled": True, "backends": ("lbm",), "voxel": 0.04e-3, "directions": ("x",), "dtype": "float64",
         "tolerance": 1e-5, "error_tolerance": 1e-3, "max_steps": 200_000, "warm_start": True, "viscosity": 1e-3,
-        "fit_voxel": True, "threads": None, "target": "auto", "bounce_back": "fused",
+        "fit_voxel": True, "threads": None, "target": "auto", "bounce_back": "fused", "relaxation_time": None,
         "extra": {}}
     assert case.section("flow") == {}
     written = {"voxel": "0.02 mm", "directions": ["x"]}

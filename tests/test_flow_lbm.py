@@ -170,7 +170,8 @@ def test_load_warm_start_rescales_resamples_and_zeroes_new_solids(tmp_path) -> N
     vel, drho = load_warm_start(tmp_path / "v.npz", new, settings, force=2.0 * res.force_lattice)
     assert vel.shape == (4, 4, 12, 3) and drho is not None and drho.shape == (4, 4, 12)
     assert np.all(vel[new] == 0.0) and np.all(drho[new] == 0.0)
-    scale = 2.0 * (1.5 - 0.5) / (1.0 - 0.5)  # (F / nu)_new / (F / nu)_old
+    assert res.tau == flow_lbm.gray.CLEAN_TAU  # a pure pore space's default
+    scale = 2.0 * (res.tau - 0.5) / (1.0 - 0.5)  # (F / nu)_new / (F / nu)_old
     assert vel[..., 0].max() == pytest.approx(scale * res.velocity[..., 0].max(), rel=0.05)
 
 
@@ -260,6 +261,44 @@ def test_remaining_error_extrapolates_a_geometric_approach() -> None:
     slow = [2.0 - 0.01 * 0.8**k for k in range(3)]
     jump = [0.5, *slow]  # a big first change, then the slow mode: ratio 0.8 counts, not the jump's ~0.004
     assert flow_lbm.remaining_error(jump) == pytest.approx(abs(2.0 - slow[-1]) / slow[-1], rel=1e-9)
+
+
+def test_the_relaxation_time_damps_the_slowest_mode_just_above_critical() -> None:
+    """tau from the telegraph equation of the plate-wide pressure mode: lower on a wider plate (a slower mode),
+    between 0.8 and 1.5; gray cells keep theirs, an explicit tau is kept."""
+    rng = np.random.default_rng(5)
+
+    def geometry(n: int) -> flow_lbm.PoreGeometry:
+        count = n * n // 200
+        centres = np.column_stack([rng.uniform(0, n, count), rng.uniform(0, n, count), np.full(count, 8.0)])
+        return flow_lbm.pore_geometry(solid_mask(centres, np.full(count, 7.0), n, n, 1.0, 0.0, 16), 1.0)
+
+    plates = [geometry(n) for n in (40, 100, 160, 400)]
+    taus = [flow_lbm.clean_relaxation_time(g) for g in plates]
+    assert all(a >= b for a, b in zip(taus, taus[1:], strict=False)) and taus[0] > taus[-1]
+    assert taus[0] == flow_lbm.gray.DEFAULT_TAU and taus[-1] == flow_lbm.gray.CLEAN_TAU
+    g = plates[1]
+    nu = (taus[1] - 0.5) / 3.0
+    assert nu == pytest.approx(1.5 * 4.0 * np.pi / np.sqrt(3.0) * g.d_h**2 / 32.0 / 100, abs=2e-3)
+    assert FlowSettings().for_pore_space(g, gray_cells=True).tau == flow_lbm.gray.DEFAULT_TAU
+    assert FlowSettings(tau=1.1).for_pore_space(g, gray_cells=False).tau == 1.1
+
+
+def test_a_pore_space_converges_to_the_same_k_in_fewer_steps_at_its_own_tau() -> None:
+    """The default tau (0.84 on this 120-voxel plate) against the former fixed 1.5, both converged tightly: TRT's
+    k is the same (to 1e-5), in fewer steps."""
+    rng = np.random.default_rng(11)
+    n, count = 120, 120
+    centres = np.column_stack([rng.uniform(0, n, count), rng.uniform(0, n, count), np.full(count, 7.0)])
+    mask = solid_mask(centres, np.full(count, 6.5), n, n, 1.0, 0.0, 14)
+    own = permeability(mask, 1.0, "x", threads=THREADS, keep_velocity=False, tolerance=1e-9, error_tolerance=1e-6)
+    former = permeability(mask, 1.0, "x", threads=THREADS, keep_velocity=False, tolerance=1e-9, error_tolerance=1e-6,
+                          tau=1.5)
+    print(f"\nown tau {own.tau}: {own.steps} steps, k {own.permeability_voxel2:.7f}; tau 1.5: {former.steps} steps, "
+          f"k {former.permeability_voxel2:.7f}")
+    assert own.tau < 1.2
+    assert own.permeability_voxel2 == pytest.approx(former.permeability_voxel2, rel=1e-5)
+    assert own.steps < 0.7 * former.steps
 
 
 def test_the_error_estimate_stops_early_with_k_within_its_tolerance() -> None:

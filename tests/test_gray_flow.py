@@ -144,7 +144,10 @@ def test_the_aa_gray_kernels_equal_the_two_array_pull_kernel() -> None:
     fraction[:, :8, 3:9] = np.random.default_rng(1).uniform(0.05, 0.95, (16, 8, 6))
     fraction[mask] = 0.0
     settings = flow_lbm.FlowSettings(threads=THREADS, tolerance=1e-300, force=1e-6, max_steps=200, check_interval=100)
-    aa = flow_lbm.LBMFlowSolver(mask, 1.0, settings, fraction=fraction).run("x", keep_velocity=False)
+    solver = flow_lbm.LBMFlowSolver(mask, 1.0, settings, fraction=fraction)
+    settings = solver.settings  # with the gray cells' relaxation time
+    assert settings.tau == gray.DEFAULT_TAU
+    aa = solver.run("x", keep_velocity=False)
     kernel = flow_lbm._build_gray_kernel("float64", "cpu", THREADS, flow_lbm.cpu_vector_target(), "pull")[0]
     dh = ps.create_data_handling(mask.shape, periodicity=(True, True, False), default_ghost_layers=1)
     for name in ("pdfs", "pdfs_tmp"):

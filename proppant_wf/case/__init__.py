@@ -108,7 +108,7 @@ class Flow:
     float64), ``tolerance``, ``error_tolerance`` (LB: the estimated remaining error of k to stop at), ``max_steps``,
     ``warm_start``, ``enabled``, ``viscosity``, ``fit_voxel``, ``threads`` (LB OpenMP threads, OpenFOAM MPI
     processes; not part of the stage's hash: k does not depend on it), ``target`` (LB: auto, cpu, gpu),
-    ``bounce_back`` (LB: fused | links).
+    ``bounce_back`` (LB: fused | links), ``relaxation_time`` (LB: tau; null: chosen per pore space).
     The flow stage hashes ``dataclasses.asdict`` of this (``threads`` blanked), so its fields and defaults are
     part of every flow stage's identity.
     """
@@ -131,6 +131,10 @@ class Flow:
     # LB walls: full-way bounce-back inside the stream-collide kernels (fused) or lbmpy's halfway links, a pass
     # of their own (links, the former path); the same steady k (chain/flow/lbm.FlowSettings.bounce_back)
     bounce_back: str = "fused"
+    # LB relaxation time tau of a pore space without gray cells: None chooses it from the pore space (just above
+    # critical damping of its slowest mode, 0.8-1.5; chain/flow/lbm.clean_relaxation_time); TRT's k does not
+    # depend on it, the steps do. Gray pore spaces always run at 1.5 (their fractions mean a k_s at that tau)
+    relaxation_time: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)  # always empty; kept because it is in the stage hash
 
 
@@ -544,7 +548,7 @@ def _coupling(value: Any) -> Coupling:
 
 
 _FLOW_FIELDS = {"enabled", "backend", "voxel", "directions", "dtype", "tolerance", "error_tolerance", "max_steps",
-                "warm_start", "viscosity", "fit_voxel", "threads", "target", "bounce_back"}
+                "warm_start", "viscosity", "fit_voxel", "threads", "target", "bounce_back", "relaxation_time"}
 
 
 def _flow(value: Any) -> Flow:
@@ -572,6 +576,8 @@ def _flow(value: Any) -> Flow:
         kw["bounce_back"] = _choice(section["bounce_back"], "flow.bounce_back", ("fused", "links"))
     if "tolerance" in section:
         kw["tolerance"] = _number(section["tolerance"], "flow.tolerance", 1e-9, 1e-2)
+    if section.get("relaxation_time") is not None:
+        kw["relaxation_time"] = _number(section["relaxation_time"], "flow.relaxation_time", 0.51, 3.0)
     if "error_tolerance" in section:
         value = section["error_tolerance"]
         kw["error_tolerance"] = None if value is None else _number(value, "flow.error_tolerance", 1e-6, 0.05)

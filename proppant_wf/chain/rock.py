@@ -124,7 +124,7 @@ def _dolfinx_python(python: str | os.PathLike[str] | None) -> str:
 def run_rock_stage(stage_dir: str | os.PathLike[str], python: str | os.PathLike[str] | None = None,
                    timeout: float | None = None) -> dict[str, Any]:
     """Run ``python -m proppant_wf.chain.rock STAGE_DIR`` in a subprocess and return its output dict: on a rock
-    server that keeps the plates factorised (:mod:`proppant_wf.chain.rock_server`) unless ``PWF_ROCK_SERVER=0``.
+    server that keeps the plates factorised (:mod:`proppant_wf.chain.solver_server`) unless ``PWF_SOLVER_SERVERS=0``.
 
     ``python`` names the interpreter with dolfinx (default ``$PWF_DOLFINX_PYTHON``, else
     ``sys.executable``). This package's parent folder is put on the child's PYTHONPATH, so the interpreter
@@ -132,15 +132,15 @@ def run_rock_stage(stage_dir: str | os.PathLike[str], python: str | os.PathLike[
     with its last lines, when the stage exits non-zero, times out after ``timeout`` seconds, or leaves no
     output.
     """
-    from proppant_wf.chain import rock_server
+    from proppant_wf.chain import solver_server
 
     stage_dir = Path(stage_dir)
     py = _dolfinx_python(python)
     env = dict(os.environ)
     package_root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
-    if rock_server.enabled() and rock_server.run_stage(stage_dir, [py, "-m", "proppant_wf.chain.rock"], env,
-                                                       timeout, LOG_NAME, OUTPUT_NAME):
+    if solver_server.enabled() and solver_server.run_stage(stage_dir, [py, "-m", "proppant_wf.chain.rock"], env,
+                                                           timeout, LOG_NAME, OUTPUT_NAME, RockError):
         return read_rock_output(stage_dir)
     run_solver([py, "-m", "proppant_wf.chain.rock", str(stage_dir)], error=RockError, log=stage_dir / LOG_NAME,
                env=env, timeout=timeout, outputs=[stage_dir / OUTPUT_NAME],
@@ -844,20 +844,14 @@ _STALE = (FIELD_NAME, Path(FIELD_NAME).with_suffix(".h5").name)
 
 
 def serve(requests: Any, replies: Any) -> int:
-    """A rock server (``python -m proppant_wf.chain.rock --serve FD``): one stage folder per line of
-    ``requests``, each run as the one-shot command runs it (its own ``rock.log``, output and exit code), one
-    JSON line ``{"code": .., "line": ..}`` on ``replies`` each. Plates are factorised once
-    (:class:`PlateCache`). Ends at the end of ``requests``."""
-    import json
+    """A rock server (``python -m proppant_wf.chain.rock --serve FD``, :func:`proppant_wf.chain.solver_server.serve`)
+    whose plates are factorised once (:class:`PlateCache`)."""
+    from proppant_wf.chain import solver_server
 
     cache = PlateCache()
-    for request in requests:
-        stage_dir = Path(request.rstrip("\n"))
-        code, line = run_in_process(stage_dir, "rock", (OUTPUT_NAME, LOG_NAME), _STALE,
-                                    lambda d, log: solve(_read_input(d / INPUT_NAME), d, log, cache))
-        replies.write(json.dumps({"code": code, "line": line}) + "\n")
-        replies.flush()
-    return 0
+    return solver_server.serve(requests, replies, lambda stage_dir: run_in_process(
+        stage_dir, "rock", (OUTPUT_NAME, LOG_NAME), _STALE,
+        lambda d, log: solve(_read_input(d / INPUT_NAME), d, log, cache)))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,8 +9,10 @@ the atomic JSON writer, the command-line entry and the parent's side of the subp
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import logging
+import os
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -26,7 +28,8 @@ from proppant_wf.workflow.workspace import atomic_write_text
 
 __all__ = ["FlowInputError", "FlowStageError", "MASK_FILE", "INPUT_FILE", "OUTPUT_FILE", "DIRECTIONS",
            "DirectionResult", "PoreGeometry", "pore_geometry", "hydraulic_diameter", "read_input_json",
-           "parse_directions", "si_value", "load_mask", "write_json_atomic", "stage_main", "run_subprocess"]
+           "parse_directions", "si_value", "load_mask", "write_json_atomic", "stage_main", "run_in_process",
+           "run_subprocess"]
 
 MASK_FILE = "mask.npy"
 INPUT_FILE = "flow_input.json"
@@ -189,16 +192,32 @@ def write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
 
 def stage_main(prog: str, argv: Sequence[str] | None, run_stage: Callable[[Path], dict[str, Any]],
                log_file: str) -> int:
-    """Command line ``python -m proppant_wf.chain.flow.<prog> STAGE_DIR``: 0 done, 2 bad input, 1 failure."""
-    log = logging.getLogger(f"proppant_wf.{prog}")
+    """Command line ``python -m proppant_wf.chain.flow.<prog> STAGE_DIR``: 0 done, 2 bad input, 1 failure; or
+    ``--serve FD``: a server that runs stage folders one after another in this process
+    (:func:`proppant_wf.chain.solver_server.serve`, replies on file descriptor FD)."""
     args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) == 2 and args[0] == "--serve" and args[1].isdigit():
+        from proppant_wf.chain import solver_server
+
+        with os.fdopen(int(args[1]), "w") as replies:
+            return solver_server.serve(sys.stdin, replies,
+                                       lambda stage_dir: run_in_process(prog, stage_dir, run_stage, log_file))
     if len(args) != 1 or args[0] in ("-h", "--help"):
         print(f"usage: python -m proppant_wf.chain.flow.{prog} STAGE_DIR", file=sys.stderr)
         return 2
-    stage_dir = Path(args[0])
+    code, line = run_in_process(prog, Path(args[0]), run_stage, log_file)
+    if line:
+        print(line, file=sys.stderr)
+    return code
+
+
+def run_in_process(prog: str, stage_dir: Path, run_stage: Callable[[Path], dict[str, Any]],
+                   log_file: str) -> tuple[int, str]:
+    """Run one flow stage in this process, logging to its log file: ``(exit code, the one line for a failure)``
+    with 0 done, 2 bad input, 1 failure (its traceback in the log)."""
     if not stage_dir.is_dir():
-        print(f"{prog}: {stage_dir} is not a directory", file=sys.stderr)
-        return 2
+        return 2, f"{prog}: {stage_dir} is not a directory"
+    log = logging.getLogger(f"proppant_wf.{prog}")
     handler = logging.FileHandler(stage_dir / log_file, mode="a")
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
     root = logging.getLogger("proppant_wf")
@@ -206,19 +225,18 @@ def stage_main(prog: str, argv: Sequence[str] | None, run_stage: Callable[[Path]
     root.setLevel(logging.INFO)
     try:
         out = run_stage(stage_dir)
+        log.info("wrote %s", stage_dir / OUTPUT_FILE)
+        print(json.dumps({k: out[k] for k in ("kx_m2", "ky_m2", "porosity", "Re", "converged")}), flush=True)
+        return 0, ""
     except FlowInputError as exc:
         log.error("bad input: %s", exc)
-        print(f"{prog}: {exc} (see {stage_dir / log_file})", file=sys.stderr)
-        return 2
+        return 2, f"{prog}: {exc} (see {stage_dir / log_file})"
     except Exception as exc:
         log.exception("flow stage failed: %s", exc)
-        print(f"{prog}: {exc} (see {stage_dir / log_file})", file=sys.stderr)
-        return 1
-    finally:
-        handler.flush()
-    log.info("wrote %s", stage_dir / OUTPUT_FILE)
-    print(json.dumps({k: out[k] for k in ("kx_m2", "ky_m2", "porosity", "Re", "converged")}))
-    return 0
+        return 1, f"{prog}: {exc} (see {stage_dir / log_file})"
+    finally:  # a server's next stage logs to its own folder
+        root.removeHandler(handler)
+        handler.close()
 
 
 def flow_progress(prog: str) -> Callable[[str], str | None]:
@@ -231,16 +249,24 @@ def flow_progress(prog: str) -> Callable[[str], str | None]:
 
 def run_subprocess(prog: str, stage_dir: str | Path, log_file: str, env: Mapping[str, str],
                    python: str | None = None, timeout: float | None = None,
-                   watch: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run ``python -m proppant_wf.chain.flow.<prog> STAGE_DIR`` and return its ``flow_output.json``.
+                   watch: Callable[[str], None] | None = None, serve: bool = False) -> dict[str, Any]:
+    """Run ``python -m proppant_wf.chain.flow.<prog> STAGE_DIR`` and return its ``flow_output.json``; with
+    ``serve``, on a kept-alive server of that command (:mod:`proppant_wf.chain.solver_server`) unless
+    ``PWF_SOLVER_SERVERS=0``.
 
     Raises :class:`FlowError` (``FlowStageError``) naming the stage's log file, with its last lines, when the
     process fails, times out or writes no output; the subprocess's output is appended to that log.
     """
+    from proppant_wf.chain import solver_server
+
     stage_dir = Path(stage_dir).resolve()
     out_path = stage_dir / OUTPUT_FILE
-    cmd = [python or sys.executable, "-m", f"proppant_wf.chain.flow.{prog}", str(stage_dir)]
+    cmd = [python or sys.executable, "-m", f"proppant_wf.chain.flow.{prog}"]
     with LogWatch(stage_dir / log_file, watch, flow_progress(prog)) if watch else contextlib.nullcontext():
-        run_solver(cmd, error=FlowError, solver=f"{prog} flow backend", log=stage_dir / log_file, env=env,
-                   timeout=timeout, outputs=[out_path])
+        out_path.unlink(missing_ok=True)  # an old result must not pass for this run's
+        error = functools.partial(FlowError, solver=f"{prog} flow backend")
+        if not (serve and solver_server.enabled() and solver_server.run_stage(
+                stage_dir, cmd, env, timeout, log_file, OUTPUT_FILE, error)):
+            run_solver([*cmd, str(stage_dir)], error=FlowError, solver=f"{prog} flow backend",
+                       log=stage_dir / log_file, env=env, timeout=timeout, outputs=[out_path])
     return json.loads(out_path.read_text())

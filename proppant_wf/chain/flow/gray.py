@@ -40,7 +40,12 @@ from proppant_wf.errors import FlowInputError
 
 FRACTION_FILE = "solid_fraction.npy"
 DEFAULT_TAU = 1.5
-"""The LB relaxation time the flow stage runs with (``FlowSettings.tau``): B means k_s at this tau."""
+"""The LB relaxation time the flow stage runs with on a pore space with gray cells (``FlowSettings.tau``): B
+means k_s at this tau."""
+CLEAN_TAU = 0.8
+"""The smallest LB relaxation time on a pore space without gray cells (``lbm.clean_relaxation_time``). With
+the TRT magic parameter fixed, k does not depend on tau (5e-7 between 0.8 and 1.5, converged); the steps to a
+converged k do (docs/flow.md, "Relaxation time")."""
 DEFAULT_MAGIC = 3.0 / 16.0
 """The TRT magic parameter the flow stage runs with (``FlowSettings.magic``; k_s does not depend on it)."""
 

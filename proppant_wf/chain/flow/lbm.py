@@ -65,6 +65,7 @@ from proppant_wf.chain.flow.backend import (
     DirectionResult,
     FlowInputError,
     FlowStageError,
+    PoreGeometry,
     hydraulic_diameter,
     load_mask,
     parse_directions,
@@ -109,9 +110,11 @@ _SOLID = "solid"
 class FlowSettings:
     """Numerical settings of one permeability computation (lattice units unless stated)."""
 
-    tau: float = gray.DEFAULT_TAU
-    """Relaxation time of the even (viscous) moments; ``nu = (tau - 1/2) / 3``. 1.5 converges ~2x faster
-    than 1.0 and gives the same TRT permeability."""
+    tau: float | None = None
+    """Relaxation time of the even (viscous) moments; ``nu = (tau - 1/2) / 3``. ``None``: on a pure pore space
+    the one that damps its slowest mode fastest (:func:`clean_relaxation_time`, 0.8 to 1.5: the same TRT
+    permeability in a third of the steps on a paper-scale plate), and :data:`gray.DEFAULT_TAU` (1.5) where
+    the solver has gray cells, whose fractions mean a permeability at that tau (:meth:`for_pore_space`)."""
     magic: float = gray.DEFAULT_MAGIC
     """TRT magic parameter ``Lambda = (tau_e - 1/2)(tau_o - 1/2)``; a fixed Lambda makes k independent of
     tau. With 3/16 (default) plane Poiseuille gives ``k = h^2/12 (1 + 1/(2 h^2))``; 1/8 makes it exact with
@@ -158,7 +161,7 @@ class FlowSettings:
             raise ValueError(f"bounce_back must be 'fused' or 'links', got {self.bounce_back!r}")
         if self.target not in ("auto", "cpu", "gpu"):
             raise ValueError(f"target must be 'auto', 'cpu' or 'gpu', got {self.target!r}")
-        if not self.tau > 0.5:
+        if self.tau is not None and not self.tau > 0.5:
             raise ValueError(f"tau must exceed 0.5, got {self.tau!r}")
         if not self.magic > 0:
             raise ValueError(f"magic parameter must be positive, got {self.magic!r}")
@@ -170,19 +173,53 @@ class FlowSettings:
             raise ValueError(f"error_tolerance must lie between 0 and 1, got {self.error_tolerance!r}")
         self.check_interval += self.check_interval % 2  # the AA loop runs in even/odd step pairs
 
+    def for_pore_space(self, geometry: PoreGeometry, gray_cells: bool) -> FlowSettings:
+        """These settings with the relaxation time the pore space ``geometry`` runs at."""
+        if self.tau is not None:
+            return self
+        tau = gray.DEFAULT_TAU if gray_cells else clean_relaxation_time(geometry)
+        return dataclasses.replace(self, tau=tau)
+
+    @property
+    def relaxation_time(self) -> float:
+        """``tau``; where it is left to the solver and not yet resolved (:meth:`for_pore_space`), the smallest
+        a pure pore space runs at."""
+        return gray.CLEAN_TAU if self.tau is None else self.tau
+
     @property
     def nu(self) -> float:
         """Lattice kinematic viscosity ``(tau - 1/2) / 3``."""
-        return (self.tau - 0.5) / 3.0
+        return (self.relaxation_time - 0.5) / 3.0
 
     @property
     def omega_even(self) -> float:
-        return 1.0 / self.tau
+        return 1.0 / self.relaxation_time
 
     @property
     def omega_odd(self) -> float:
         # Lambda = (1/w_e - 1/2)(1/w_o - 1/2)
-        return 1.0 / (self.magic / (self.tau - 0.5) + 0.5)
+        return 1.0 / (self.magic / (self.relaxation_time - 0.5) + 0.5)
+
+
+def clean_relaxation_time(geometry: PoreGeometry) -> float:
+    """The relaxation time at which a pure pore space's slowest mode decays fastest without oscillating.
+
+    The slowest mode of a plate-wide pack is its pressure across the plate. Averaged over the pores, the
+    lattice's compressible flow obeys a telegraph equation, ``p_tt + (nu phi / k) p_t = c_s^2 lap p``: a mode
+    of wavelength L (the plate) is overdamped when ``nu > nu_c = 4 pi c_s k / (phi L)`` and decays at about
+    ``c_s^2 q^2 k / (phi nu)`` above it, so the fastest monotone approach is just above critical damping. An
+    oscillating approach would also fool the remaining-error estimate (:func:`remaining_error`). With the pore
+    permeability ``k / phi`` estimated as a tube's, ``d_h^2 / 32``, ``nu = 1.5 nu_c``, held between 0.1
+    (tau 0.8: lower gained little, 1,000 against 1,200 steps at 0.7 on a paper-scale plate) and 1/3 (tau 1.5,
+    the former fixed value). Measured on 256 x 256 x 22 voxels (docs/flow.md): 3,700 steps at 1.5, 1,200 at
+    0.8, k 5e-7 apart converged; a 64-voxel plate oscillates at 0.8 and approaches monotonically at 1.5.
+    """
+    c_s = 1.0 / math.sqrt(3.0)
+    length = max(geometry.shape[0], geometry.shape[1])
+    pore_k = geometry.d_h**2 / 32.0 if math.isfinite(geometry.d_h) else float(length) ** 2
+    nu = 1.5 * 4.0 * math.pi * c_s * pore_k / length
+    nu = min(max(nu, (gray.CLEAN_TAU - 0.5) / 3.0), (gray.DEFAULT_TAU - 0.5) / 3.0)
+    return round(3.0 * nu + 0.5, 3)
 
 
 @dataclass
@@ -516,10 +553,10 @@ class LBMFlowSolver:
     def __init__(self, mask: np.ndarray, voxel: float, settings: FlowSettings | None = None,
                  fraction: np.ndarray | None = None) -> None:
         t0 = time.perf_counter()
-        self.settings = settings = settings or FlowSettings()
         # gray (partially saturated) cells: B in (0, 1) per cell, 0 elsewhere; B = 1 is a bounce-back solid
         mask, self.fraction = gray.split(mask, fraction)
-        geometry = pore_geometry(mask, voxel, settings.z_boundary)
+        geometry = pore_geometry(mask, voxel, (settings or FlowSettings()).z_boundary)
+        self.settings = settings = (settings or FlowSettings()).for_pore_space(geometry, self.fraction is not None)
         self.mask, self.voxel, self.shape = geometry.mask, geometry.voxel, geometry.shape
         self.n_cells, self.n_fluid, self.porosity = geometry.n_cells, geometry.n_fluid, geometry.porosity
         self.d_h = geometry.d_h
@@ -1248,7 +1285,7 @@ def _parse_flow_input(raw: dict[str, Any], stage_dir: Path, path: Path) -> dict[
     if unknown:
         log.warning("%s: ignoring unknown keys %s", path, unknown)
     settings = FlowSettings(
-        tau=float(raw.get("tau", 1.5)),
+        tau=None if raw.get("tau") is None else float(raw["tau"]),
         magic=float(raw.get("magic", 3.0 / 16.0)),
         tolerance=float(raw.get("tolerance", 1e-5)),
         error_tolerance=None if raw.get("error_tolerance") is None else float(raw["error_tolerance"]),
@@ -1307,7 +1344,7 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
         if wpath is not None:
             if wpath.exists():
                 force = settings.force if settings.force is not None else solver.auto_force()
-                init, init_rho = load_warm_start(wpath, mask, settings, force, voxel)
+                init, init_rho = load_warm_start(wpath, mask, solver.settings, force, voxel)
                 log.info("%s: warm start from %s", d, wpath)
             else:  # a silent cold start costs 60-70 % more steps and changes k within its tolerance
                 raise FlowInputError(f"{d}: warm-start field {wpath} not found")
@@ -1338,7 +1375,7 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
         "height_m": solver.shape[2] * voxel,
         "z_boundary": settings.z_boundary,
         "dtype": settings.dtype,
-        "tau": settings.tau,
+        "tau": solver.settings.tau,
         "target": solver.target_name,
         "threads": solver.threads,
         "lbmpy_version": getattr(lbmpy, "__version__", "unknown"),
@@ -1346,7 +1383,7 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
         "directions": {d: r.to_dict() for d, r in results.items()},
     })
     if fraction is not None:
-        out["gray"] = {**gray.summary(fraction, voxel), "tau": settings.tau,
+        out["gray"] = {**gray.summary(fraction, voxel), "tau": solver.settings.tau,
                        "model": "lbmpy PSM (solid collision 1), viscosity and drive corrected, AA streaming"}
     write_json_atomic(stage_dir / OUTPUT_FILE, out)
     return out
@@ -1355,7 +1392,8 @@ def run_stage(stage_dir: str | Path) -> dict[str, Any]:
 def run_flow_stage(stage_dir: str | Path, python: str | None = None, threads: int | None = None,
                    timeout: float | None = None, watch: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run ``python -m proppant_wf.chain.flow.lbm STAGE_DIR`` as a subprocess and return its output JSON
-    (``watch``: called every few seconds with the solve's progress line).
+    (``watch``: called every few seconds with the solve's progress line): on an LB server that keeps its
+    compiled kernels (:mod:`proppant_wf.chain.solver_server`) unless ``PWF_SOLVER_SERVERS=0``.
 
     Raises :class:`FlowStageError` naming ``STAGE_DIR/flow_lbm.log`` (with its last lines) on failure.
     """
@@ -1366,7 +1404,7 @@ def run_flow_stage(stage_dir: str | Path, python: str | None = None, threads: in
     env.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see main()
     if threads:
         env["OMP_NUM_THREADS"] = str(int(threads))
-    return run_subprocess("lbm", stage_dir, LOG_FILE, env, python, timeout, watch)
+    return run_subprocess("lbm", stage_dir, LOG_FILE, env, python, timeout, watch, serve=True)
 
 
 def _reexec_with_fixed_hash_seed() -> None:
@@ -1383,7 +1421,7 @@ def _reexec_with_fixed_hash_seed() -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Command line: ``python -m proppant_wf.chain.flow.lbm STAGE_DIR``."""
+    """Command line: ``python -m proppant_wf.chain.flow.lbm STAGE_DIR`` (or ``--serve FD``, a server)."""
     # Two OpenMP regions per step of a few ms each: sleeping instead of spinning at their barriers costs
     # microseconds, and on a machine shared with other jobs it was 1.5x faster (libgomp reads it at load,
     # before the first kernel module is imported).

@@ -284,6 +284,8 @@ def _solve(sub: Path, backend: str, mask: np.ndarray, fraction: np.ndarray | Non
         spec["target"] = flow.target
         spec["error_tolerance"] = flow.error_tolerance
         spec["bounce_back"] = flow.bounce_back
+        if flow.relaxation_time is not None and fraction is None:  # gray cells keep the tau their B is for
+            spec["tau"] = flow.relaxation_time
     # absolute: the backend resolves a relative path against its own stage folder, where a run directory
     # given relative to the working folder (the default runs/<name>) is not
     if backend == "lbm" and flow.warm_start and warm is not None and list(warm.resolve().glob("velocity_*.npz")):

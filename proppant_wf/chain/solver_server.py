@@ -1,11 +1,14 @@
-"""Rock servers: rock-plate processes kept alive across a coupling's iterations, each plate factorised once.
+"""Solver servers: solver processes kept alive across stages, so that what a stage sets up once is set up once.
 
-A coupling solves the same two plates at every iteration and closure pressure, with new contact loads. A fresh
-``python -m proppant_wf.chain.rock STAGE_DIR`` per solve imports dolfinx, meshes, assembles and factorises the
-plate again: 3 of the 3.3 s a paper-scale iteration takes. A server (``python -m proppant_wf.chain.rock --serve
-FD``) runs the same stage, folder by folder, with the same files, log and exit codes, and keeps the factorised
-plates (:class:`proppant_wf.chain.rock.PlateCache`): the same matrix and factors, so the same solution to the
-last bit.
+A coupling solves the same two rock plates at every iteration and closure pressure, with new contact loads; a
+curve solves the LB at every pressure on nearly the same grid. A fresh process per stage imports the solver
+stack and sets it up again: for a rock plate (``python -m proppant_wf.chain.rock STAGE_DIR``) the import, mesh,
+assembly and factorisation, 3 of the 3.3 s a paper-scale iteration takes; for the LB
+(``python -m proppant_wf.chain.flow.lbm STAGE_DIR``) the import and the kernels' symbolic build, 3 to 4 s a
+stage. A server (the same command with ``--serve FD``) runs the same stage, folder by folder, with the same
+files, log and exit codes, and keeps what it set up: the rock's factorised plates
+(:class:`proppant_wf.chain.rock.PlateCache`: the same matrix and factors, so the same solution to the last
+bit), the LB's compiled kernels (the same code, so the same k).
 
 The servers are this process's solvers like any other:
 
@@ -16,10 +19,10 @@ The servers are this process's solvers like any other:
   every iteration;
 * they end at the end of their input when this process exits.
 
-A failed stage is reported as the one-shot command's would be: one line naming its ``rock.log``, with the log's
-tail. A server that will not start or dies without a reply hands the stage to a process of its own, whose
-error, if it fails too, says why (a wrong interpreter, a crash); the next stage starts a new server.
-``PWF_ROCK_SERVER=0`` in the environment runs a fresh process per stage (the former path, kept for
+A failed stage is reported as the one-shot command's would be: one line naming its log, with the log's tail. A
+server that will not start or dies without a reply hands the stage to a process of its own, whose error, if it
+fails too, says why (a wrong interpreter, a crash); the next stage starts a new server.
+``PWF_SOLVER_SERVERS=0`` in the environment runs a fresh process per stage (the former path, kept for
 ``bench/curve.py``).
 """
 
@@ -31,31 +34,31 @@ import os
 import select
 import subprocess
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any
 
 from proppant_wf.chain import solver_process
-from proppant_wf.errors import RockError
+from proppant_wf.errors import SolverError
 
-__all__ = ["ENV", "enabled", "run_stage", "close_all"]
+__all__ = ["ENV", "enabled", "run_stage", "serve", "close_all"]
 
-ENV = "PWF_ROCK_SERVER"
+ENV = "PWF_SOLVER_SERVERS"
 _IDLE_PER_KIND = 2  # a coupling runs the two plates side by side
 _LOCK = threading.Lock()
-_IDLE: dict[tuple[str, ...], list[RockServer]] = {}
-_STARTER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pwf-rock-server-starter")
+_IDLE: dict[tuple, list[SolverServer]] = {}
+_STARTER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pwf-solver-server-starter")
 
 
 def enabled() -> bool:
-    """Whether rock stages run on servers (the default) rather than one process each."""
+    """Whether solver stages run on servers (the default) rather than one process each."""
     return os.environ.get(ENV, "1").strip() not in ("0", "no", "false")
 
 
-class RockServer:
+class SolverServer:
     """One server process: a stage folder per request line on its stdin, a JSON reply per line on a pipe of
-    its own (what dolfinx or MUMPS print goes to ``log`` instead)."""
+    its own (what the solver libraries print goes to ``log`` instead)."""
 
     def __init__(self, cmd: Sequence[str], env: Mapping[str, str], log: Path) -> None:
         read_fd, write_fd = os.pipe()
@@ -115,16 +118,18 @@ class RockServer:
 
 
 def run_stage(stage_dir: Path, cmd: Sequence[str], env: Mapping[str, str], timeout: float | None,
-              log_name: str, output_name: str) -> bool:
-    """Run a rock stage folder on an idle server of ``cmd`` (started when none is idle): ``True`` when the
-    server ran it, ``False`` when no server could (it would not start, or ended without a reply: a wrong
+              log_name: str, output_name: str, error: Callable[..., SolverError]) -> bool:
+    """Run a stage folder on an idle server of ``cmd`` with ``env`` (started when none is idle): ``True`` when
+    the server ran it, ``False`` when no server could (it would not start, or ended without a reply: a wrong
     interpreter, a crash), and the caller runs the stage in a process of its own, whose error then says what
-    is wrong. Raises :class:`RockError` naming the stage's log, with its tail, when the stage fails or times
-    out; the output must exist after a success."""
-    kind = tuple(cmd)
+    is wrong. Raises ``error`` naming the stage's log, with its tail, when the stage fails or times out; the
+    output must exist after a success. The server's own output goes to ``<log stem>_server.log`` beside
+    the stage folder."""
+    kind = (tuple(cmd), tuple(sorted(env.items())))
     log = stage_dir / log_name
     try:
-        server = _take(kind) or _STARTER.submit(RockServer, cmd, env, stage_dir.parent / "rock_server.log").result()
+        server = _take(kind) or _STARTER.submit(SolverServer, cmd, env,
+                                                stage_dir.parent / f"{Path(log_name).stem}_server.log").result()
     except (OSError, subprocess.SubprocessError):  # SubprocessError: the pre-exec step failed
         return False
     reply = server.run(stage_dir, timeout)
@@ -132,16 +137,27 @@ def run_stage(stage_dir: Path, cmd: Sequence[str], env: Mapping[str, str], timeo
         server.kill()
         return False
     if reply["code"] == -1:  # a timeout: killed
-        raise RockError(reply["line"], log)
+        raise error(reply["line"], log)
     _give_back(kind, server)
     if reply["code"] != 0:
-        raise RockError(f"exit status {reply['code']}: {reply['line']}", log)
+        raise error(f"exit status {reply['code']}: {reply['line']}", log)
     if not (stage_dir / output_name).is_file():
-        raise RockError(f"exit status 0 without writing {output_name}", log)
+        raise error(f"exit status 0 without writing {output_name}", log)
     return True
 
 
-def _take(kind: tuple[str, ...]) -> RockServer | None:
+def serve(requests: IO[str], replies: IO[str], run_one: Callable[[Path], tuple[int, str]]) -> int:
+    """The server's side (``python -m <solver module> --serve FD``): one stage folder per line of ``requests``,
+    each run by ``run_one`` as the one-shot command runs it (its own log, output and exit code), one JSON line
+    ``{"code": .., "line": ..}`` on ``replies`` each. Ends at the end of ``requests``."""
+    for request in requests:
+        code, line = run_one(Path(request.rstrip("\n")))
+        replies.write(json.dumps({"code": code, "line": line}) + "\n")
+        replies.flush()
+    return 0
+
+
+def _take(kind: tuple) -> SolverServer | None:
     with _LOCK:
         idle = _IDLE.get(kind, [])
         while idle:
@@ -152,7 +168,7 @@ def _take(kind: tuple[str, ...]) -> RockServer | None:
     return None
 
 
-def _give_back(kind: tuple[str, ...], server: RockServer) -> None:
+def _give_back(kind: tuple, server: SolverServer) -> None:
     with _LOCK:
         idle = _IDLE.setdefault(kind, [])
         if len(idle) < _IDLE_PER_KIND:
