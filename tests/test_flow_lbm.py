@@ -170,7 +170,6 @@ def test_load_warm_start_rescales_resamples_and_zeroes_new_solids(tmp_path) -> N
     vel, drho = load_warm_start(tmp_path / "v.npz", new, settings, force=2.0 * res.force_lattice)
     assert vel.shape == (4, 4, 12, 3) and drho is not None and drho.shape == (4, 4, 12)
     assert np.all(vel[new] == 0.0) and np.all(drho[new] == 0.0)
-    assert res.tau == flow_lbm.gray.CLEAN_TAU  # a pure pore space's default
     scale = 2.0 * (res.tau - 0.5) / (1.0 - 0.5)  # (F / nu)_new / (F / nu)_old
     assert vel[..., 0].max() == pytest.approx(scale * res.velocity[..., 0].max(), rel=0.05)
 
@@ -182,7 +181,10 @@ def test_a_warm_start_on_a_finer_voxel_keeps_the_physical_velocity(tmp_path) -> 
     flow_lbm.save_velocity(tmp_path / "v.npz", res, old)
     new = np.zeros((4, 4, 22), dtype=bool)
     fresh = permeability(new, 20.0 / 22.0, "x", threads=THREADS)
-    vel, _ = load_warm_start(tmp_path / "v.npz", new, FlowSettings(), force=fresh.force_lattice, voxel=20.0 / 22.0)
+    with pytest.raises(ValueError, match="per pore space"):  # the solver's tau, not a guess
+        load_warm_start(tmp_path / "v.npz", new, FlowSettings(), force=fresh.force_lattice, voxel=20.0 / 22.0)
+    vel, _ = load_warm_start(tmp_path / "v.npz", new, FlowSettings(tau=fresh.tau), force=fresh.force_lattice,
+                             voxel=20.0 / 22.0)
     # Poiseuille in lattice units: u_max = F h^2 / (8 nu), h 20 -> 22 voxels at the same F: 1.21 times faster
     assert vel[..., 0].max() == pytest.approx(fresh.velocity[..., 0].max(), rel=0.01)
 

@@ -74,8 +74,8 @@ def test_a_bad_input_on_a_server_is_the_one_shot_error_and_the_server_serves_on(
         _solve(tmp_path / "bad", 1, grading=0.5)
     err = info.value
     assert err.log == tmp_path / "bad" / "rock.log"
-    assert err.first_line.startswith(f"rock stage (dolfinx) failed: see {err.log} (exit status 2")
-    assert "grading" in err.first_line and "grading" in err.tail
+    assert err.first_line == f"rock stage (dolfinx) failed: see {err.log} (exit status 2)"  # as the one-shot's
+    assert "grading" in err.tail
     assert not (tmp_path / "bad" / rock.OUTPUT_NAME).exists()
     _solve(tmp_path / "after", 2)
     assert "reused" in (tmp_path / "after" / "rock.log").read_text()  # the same server, still alive
@@ -135,8 +135,14 @@ def test_a_bad_lb_input_on_a_server_is_the_stage_error_and_the_server_serves_on(
         lbm.run_flow_stage(_lb_stage(tmp_path / "bad", 1, tau=0.4))
     err = info.value
     assert err.log == tmp_path / "bad" / "flow_lbm.log"
-    assert err.first_line.startswith(f"lbm flow backend failed: see {err.log} (exit status 2")
-    assert "tau" in err.first_line and "tau" in err.tail
+    assert err.first_line == f"lbm flow backend failed: see {err.log} (exit status 2)"  # as the one-shot's
+    assert "tau" in err.tail
     assert not (tmp_path / "bad" / "flow_output.json").exists()
     lbm.run_flow_stage(_lb_stage(tmp_path / "after", 2))
     assert (tmp_path / "flow_lbm_server.log").read_text().count('"converged"') == 2  # the same server
+
+
+def test_a_solver_child_runs_this_checkout_whatever_its_interpreter_has_installed() -> None:
+    root = str(Path(solver_process.__file__).resolve().parents[2])
+    env = solver_process.package_env({"PYTHONPATH": "/elsewhere", "HOME": "/h"})
+    assert env["PYTHONPATH"].split(os.pathsep) == [root, "/elsewhere"] and env["HOME"] == "/h"

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from proppant_wf.chain import rock_plastic
-from proppant_wf.chain.solver_process import run_solver
+from proppant_wf.chain.solver_process import package_env, run_solver
 from proppant_wf.errors import RockError, RockInputError, RockStageError  # the stage's errors (old names too)
 from proppant_wf.physics.interpolation import at_points, node_weights
 from proppant_wf.physics.surfaces import face_mean
@@ -136,9 +136,7 @@ def run_rock_stage(stage_dir: str | os.PathLike[str], python: str | os.PathLike[
 
     stage_dir = Path(stage_dir)
     py = _dolfinx_python(python)
-    env = dict(os.environ)
-    package_root = str(Path(__file__).resolve().parents[2])
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
+    env = package_env()
     if solver_server.enabled() and solver_server.run_stage(stage_dir, [py, "-m", "proppant_wf.chain.rock"], env,
                                                            timeout, LOG_NAME, OUTPUT_NAME, RockError):
         return read_rock_output(stage_dir)

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from proppant_wf.chain import rock
-from proppant_wf.chain.solver_process import run_solver
+from proppant_wf.chain.solver_process import package_env, run_solver
 from proppant_wf.errors import RockError, RockInputError
 from proppant_wf.physics import viscoelastic
 from proppant_wf.physics.surfaces import face_mean
@@ -68,9 +68,7 @@ def run_creep_stage(stage_dir: str | os.PathLike[str], python: str | os.PathLike
     and return ``creep_output.npz`` as a dict."""
     stage_dir = Path(stage_dir)
     py = rock._dolfinx_python(python)
-    env = dict(os.environ)
-    package_root = str(Path(__file__).resolve().parents[2])
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
+    env = package_env()
     run_solver([py, "-m", "proppant_wf.chain.rock_creep", str(stage_dir)], error=RockError,
                log=stage_dir / LOG_NAME, env=env, timeout=timeout, outputs=[stage_dir / OUTPUT_NAME],
                hint=f"is {py!r} a Python with numpy and dolfinx 0.11? set {rock.PYTHON_ENV} or pass python=")

@@ -66,6 +66,16 @@ def _prctl() -> Callable[..., int] | None:
         return None
 
 
+def package_env(env: Mapping[str, str] | None = None) -> dict[str, str]:
+    """``env`` (default: this process's environment) with this package's parent folder first on PYTHONPATH, so
+    that a ``python -m proppant_wf...`` child runs this very code: the same checkout, whatever is installed
+    in its interpreter (a dolfinx Python may have no proppant_wf at all)."""
+    out = dict(os.environ if env is None else env)
+    package_root = str(Path(__file__).resolve().parents[2])
+    out["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, out.get("PYTHONPATH")) if p)
+    return out
+
+
 def child_options() -> dict[str, Any]:
     """``Popen`` keywords for a solver process: its own session and process group, and on Linux a parent-death
     signal (SIGKILL when the thread that started it ends, e.g. ``pwf`` killed with -9).

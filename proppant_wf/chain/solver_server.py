@@ -139,8 +139,10 @@ def run_stage(stage_dir: Path, cmd: Sequence[str], env: Mapping[str, str], timeo
     if reply["code"] == -1:  # a timeout: killed
         raise error(reply["line"], log)
     _give_back(kind, server)
-    if reply["code"] != 0:
-        raise error(f"exit status {reply['code']}: {reply['line']}", log)
+    if reply["code"] != 0:  # as a process of its own: its one line at the end of the log, the status in the error
+        with open(log, "a", encoding="utf-8") as out:
+            out.write(f"{reply['line']}\n")
+        raise error(f"exit status {reply['code']}", log)
     if not (stage_dir / output_name).is_file():
         raise error(f"exit status 0 without writing {output_name}", log)
     return True

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from proppant_wf.chain.solver_process import run_solver
+from proppant_wf.chain.solver_process import package_env, run_solver
 from proppant_wf.chain.watch import LogWatch
 from proppant_wf.errors import FlowError, FlowInputError, FlowStageError  # the stage's errors (old names too)
 from proppant_wf.workflow.workspace import atomic_write_text
@@ -262,6 +262,7 @@ def run_subprocess(prog: str, stage_dir: str | Path, log_file: str, env: Mapping
     stage_dir = Path(stage_dir).resolve()
     out_path = stage_dir / OUTPUT_FILE
     cmd = [python or sys.executable, "-m", f"proppant_wf.chain.flow.{prog}"]
+    env = package_env(env)  # the child runs this checkout's code, whatever its interpreter has installed
     with LogWatch(stage_dir / log_file, watch, flow_progress(prog)) if watch else contextlib.nullcontext():
         out_path.unlink(missing_ok=True)  # an old result must not pass for this run's
         error = functools.partial(FlowError, solver=f"{prog} flow backend")

@@ -182,9 +182,10 @@ class FlowSettings:
 
     @property
     def relaxation_time(self) -> float:
-        """``tau``; where it is left to the solver and not yet resolved (:meth:`for_pore_space`), the smallest
-        a pure pore space runs at."""
-        return gray.CLEAN_TAU if self.tau is None else self.tau
+        """``tau``; ``ValueError`` while it is left to the pore space: the solver's ``settings`` have it."""
+        if self.tau is None:
+            raise ValueError("tau is chosen per pore space: use the solver's settings (FlowSettings.for_pore_space)")
+        return self.tau
 
     @property
     def nu(self) -> float:
