@@ -275,3 +275,16 @@ def test_compare_at_full_fidelity_with_a_failing_solver_exits_1(tmp_path: Path, 
     code = cli.main(["compare", str(study.path), "--fidelity", "full", "--max-solver-runs", "1000"])
     err = capsys.readouterr().err
     assert code == 1 and err.startswith("pwf: lbm flow backend failed: see ") and "Traceback" not in err
+
+
+def test_a_gpu_target_without_a_device_is_refused_before_anything_runs(tmp_path: Path, monkeypatch, capsys) -> None:
+    from proppant_wf.chain.flow import lbm
+
+    monkeypatch.setattr(lbm, "gpu_available", lambda: False)
+    path = tmp_path / "gpu.yaml"
+    path.write_text(yaml.safe_dump(CASE | {"flow": {"target": "gpu"}}))
+    code = cli.main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert "flow.target" in err[0] and "'gpu'" in err[0] and "auto or cpu" in err[0]
+    assert not (tmp_path / "out" / "stages").exists()  # no solver started

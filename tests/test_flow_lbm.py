@@ -203,6 +203,7 @@ def test_stage_subprocess_file_contract(tmp_path) -> None:
     assert out["kx_m2"] == pytest.approx(out["kx_voxel2"] * 4e-10)
     assert out["kx_m2"] == pytest.approx(out["ky_m2"], rel=1e-3)  # symmetric geometry
     assert out["porosity"] == pytest.approx(1.0 - mask.mean())
+    assert out["target"] == ("gpu" if flow_lbm.gpu_available() else "cpu")  # target auto: the CPU fallback
     for key in ("steps", "wall_s", "mlups", "directions"):
         assert key in out
     with np.load(stage / "velocity_x.npz") as data:
@@ -369,3 +370,10 @@ def test_fused_warm_start_settles_as_fast_as_the_link_one() -> None:
 def test_an_unknown_bounce_back_is_refused() -> None:
     with pytest.raises(ValueError, match="bounce_back must be 'fused' or 'links'"):
         FlowSettings(bounce_back="fullway")
+
+
+def test_the_gpu_target_without_a_device_says_so() -> None:
+    if flow_lbm.gpu_available():
+        pytest.skip("a CUDA device is here: the GPU path runs instead")
+    with pytest.raises(RuntimeError, match="cupy finds no CUDA device"):
+        LBMFlowSolver(np.zeros((4, 4, 6), dtype=bool), 1.0, FlowSettings(target="gpu"))

@@ -84,6 +84,16 @@ def _is_terminal(stream) -> bool:
         return False
 
 
+def _refuse_a_device_this_machine_lacks(case: Case) -> None:
+    """``flow.target: gpu`` where cupy sees no CUDA device: refused before anything runs, not after the DEM."""
+    if case.flow.enabled and case.flow.target == "gpu" and "lbm" in case.flow.backends:
+        from proppant_wf.chain.flow import lbm
+
+        if not lbm.gpu_available():
+            raise CaseError("flow.target: 'gpu', but cupy finds no CUDA device on this machine; allowed here: "
+                            "auto or cpu (auto takes the GPU where there is one)")
+
+
 def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.Pack | None = None,
         stage_store: Path | None = None, *, fast_only_mechanisms: str = "refuse",
         mechanisms: list[tuple[mech_mod.Mechanism, dict[str, float]]] | None = None,
@@ -102,6 +112,7 @@ def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.P
     ``views=False``: no VTK files and 3-D pictures (results.write).
     """
     plan = mech_mod.chain_plan(case, fast_only_mechanisms, mechanisms)
+    _refuse_a_device_this_machine_lacks(case)
     if not case_hooks_applied:
         case = plan.apply_to_case(case)
     faces = plate_faces(case, plan)
