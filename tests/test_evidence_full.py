@@ -61,6 +61,17 @@ def _series(tmp_path, overrides=None, conditions=None, pressures=(13.8, 41.4, 13
     return measurements.load_study(path)
 
 
+def test_another_pack_draw_draws_the_grain_strengths_anew():
+    """Stop 21 noticed one strength seed for all pack draws: the pack-draw spread then held no strength spread."""
+    crushing, softening = mech_mod.get("crushing"), mech_mod.get("softening")
+    model = [(crushing, {"strength": 5e7, "seed": 7.0}), (softening, {"modulus_ratio": 0.5})]
+    assert full.redrawn(model, 0) == model  # the case's own draw
+    draws = [full.redrawn(model, k) for k in (1, 2)]
+    assert [d[0][1]["seed"] for d in draws] == [8.0, 9.0]
+    assert all(d[0][1]["strength"] == 5e7 and d[1] == model[1] for d in draws)
+    assert model[0][1]["seed"] == 7.0  # not changed in place
+
+
 def test_which_mechanisms_the_solver_chain_represents():
     reg = mech_mod.registry()
     assert {n for n, m in reg.items() if mech_mod.in_solver_chain(m)} >= {"embedment", "softening", "crushing",

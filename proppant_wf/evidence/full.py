@@ -316,12 +316,14 @@ class ChainPredictor:
         messages): a chain-made study's series before its data exist (evidence/synth.py)."""
         case, info = chain_case(series, mechs, scales, index)
         out = self.runs / series.name
+        mechanisms = info["mechanisms"]
         if seed is not None and seed != case.dem.seed:  # another draw: its own run folder (results.csv)
+            mechanisms = redrawn(mechanisms, seed - case.dem.seed)
             source = dict(case.source, dem={**case.source.get("dem", {}), "seed": seed})
             case = dataclasses.replace(case, dem=dataclasses.replace(case.dem, seed=seed), source=source)
             out = self.runs / f"{series.name}.seed{seed}"
         t0 = time.perf_counter()
-        summary, cached = self.run_case(case, out, info["mechanisms"])
+        summary, cached = self.run_case(case, out, mechanisms)
         seconds = time.perf_counter() - t0
         entry = {"series": series.name, "run_dir": str(out), "pack_seed": case.dem.seed, "solver_runs": len(summary),
                  "seconds": round(seconds, 2), "cached": cached,
@@ -330,6 +332,14 @@ class ChainPredictor:
                  "notes": info["notes"] + _chain_warnings(series, summary), "steps": _steps_log(summary)}
         self.log.append(entry)
         return chain_prediction(series, summary, entry)
+
+
+def redrawn(mechanisms: list, offset: int) -> list:
+    """The mechanisms of another draw of the specimen, ``offset`` pack seeds on: a random realisation that a
+    mechanism owns (its ``seed``: the crushing strengths of the grains) is drawn anew with the pack, so that the
+    pack-draw spread holds the strengths' spread too; the draw of offset 0 is the case's own."""
+    return [(m, params | {"seed": float((int(params["seed"]) + offset) % 10**9)}) if "seed" in params and offset
+            else (m, params) for m, params in mechanisms]
 
 
 def summary(log: list[dict[str, Any]]) -> dict[str, Any]:
