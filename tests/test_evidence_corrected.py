@@ -88,6 +88,23 @@ def test_the_pooled_draw_spread_recovers_an_offset_and_a_scatter():
     assert not one.covariance(4, 1).any()
 
 
+def test_series_on_the_same_packs_pool_as_one_draw(tmp_path, stand_in):
+    """Series that differ only in the rock (a soak) or a hold time are the same specimens: their pack draws
+    shift them together, one offset per draw, not one per series (stop 21 pooled them as independent)."""
+    study = synth.make_study(tmp_path / "s", None, seed=2, made_by="chain")
+    keys = {s.name: corrected.pack_key(s.case) for s in study.series}
+    by_key: dict[str, list[str]] = {}
+    for name, key in keys.items():
+        by_key.setdefault(key, []).append(name)
+    assert len(by_key) < len(study.series)  # the design's soaks and holds share their packs
+    model = corrected.CorrectedModel(study, tmp_path / "runs", max_runs=400, pack_seeds=3)
+    model.anchor(({}, {}))
+    width, _ = model.spreads[-1]
+    assert width.series == len(by_key) and width.offset_dof == 2 * len(by_key)
+    other = dataclasses.replace(study.series[0].case, dem=dataclasses.replace(study.series[0].case.dem, seed=99))
+    assert corrected.pack_key(other) != keys[study.series[0].name]
+
+
 def test_residuals_with_a_model_covariance_are_the_gaussian_misfit(tmp_path):
     study = synth.make_study(tmp_path, None, seed=1)
     s = study.series[0]
@@ -128,7 +145,8 @@ def test_fast_alone_misfits_a_chain_made_study_and_the_corrected_model_does_not(
     seeds = {e["pack_seed"] for e in model.chain.log}
     assert seeds == {1, 2, 3} and synth.CHAIN_PACK_SEED + 2 not in seeds
     spread = result["solver_chain"]["pack_draw_spread"][0]
-    assert spread["offset_dof"] == 2 * 3  # three distinct cases (the two ceramic soaks are one), two dof each
+    # two packs, two dof each: the ceramic (its two soaks and the holds) and the sand (its two soaks)
+    assert spread["offset_dof"] == 2 * 2
     assert DRAW_WIDTH * 0.3 < spread["width_offset_um"] * 1e-6 < DRAW_WIDTH * 2.5
     # the corrected prediction at the anchor is the mean of the chain's draws
     s = study.series[0]

@@ -19,9 +19,10 @@ small-plate pack is one draw of many, and its draw moves the width and, more, th
 shift of the whole curve (measured on 4 x 4 mm plates: widths 745 and 762 um at 6.9 MPa, conductivities
 2433 and 3111 mD*ft, for two draws). The spread over the draws is the correction's own uncertainty, a
 covariance over each series' points: an ``offset`` variance (the same for every point of a series) plus a
-``point`` variance, both pooled over the study's distinct series (:class:`DrawSpread`), times ``1 + 1/n`` for
-``n`` draws (the specimen measured is one more draw about the mean of ``n``; for a laboratory cell much larger
-than the model's plates this overstates the term and the misfit comes out low), each widened to the Student-t
+``point`` variance, both pooled over the study's distinct packs (:class:`DrawSpread`, :func:`pack_key`),
+times ``1 + 1/n`` for ``n`` draws (the specimen measured is one more draw about the mean of ``n``; for a
+laboratory cell much larger than the model's plates this overstates the term and the misfit comes out low),
+each widened to the Student-t
 predictive variance of its degrees of freedom (two draws can both fall on one side). It is added to the measurements'
 covariance in the likelihood (:func:`proppant_wf.evidence.calibrate.series_residuals`). One draw gives no
 spread: the term is then zero, and the result says so.
@@ -51,6 +52,7 @@ from proppant_wf.evidence.full import ChainPredictor, count_runs, summary
 from proppant_wf.evidence.measurements import FREE_PARAMETERS, Series, Study, StudyError
 from proppant_wf.models.prediction import Prediction
 from proppant_wf.workflow import pipeline
+from proppant_wf.workflow.workspace import data_hash
 
 #: a lattice cell of the trust region: this fraction of each fitted coordinate's prior range
 TRUST_CELL = 0.04
@@ -116,6 +118,14 @@ class DrawSpread:
         offset, point = self.variances()
         return (1.0 + 1.0 / draws) * (t_factor(self.offset_dof) * offset * np.ones((points, points))
                                       + t_factor(self.point_dof) * point * np.eye(points))
+
+
+def pack_key(case: Any) -> str:
+    """What makes a series' pack draws its own: the pack stage's inputs (grains, concentration, plates, seed).
+    Series that differ only in the rock, a soak or a hold time are the same specimens, whose draws move them
+    together."""
+    return data_hash({k: case.section(k) for k in ("proppant", "size_distribution", "concentration", "plates")}
+                     | {"seed": case.dem.seed})
 
 
 def t_factor(dof: int) -> float:
@@ -213,16 +223,17 @@ class CorrectedModel:
         """Every series' correction at ``model``: the chain over the pack draws (the case's ``dem.seed`` and
         the next ones), the spread pooled over the series."""
         width, log_k = DrawSpread(), DrawSpread()
-        runs, seen = {}, set()
+        runs, packs = {}, {}
         for s in self.study.series:
             chain = [self.chain(s, *model, seed=s.case.dem.seed + i) for i in range(self.pack_seeds)]
             w = np.array([c.width for c in chain])
             lk = np.log(np.array([c.conductivity for c in chain]))
-            if w.tobytes() not in seen:  # a series whose case is another's (the stage cache ran it once) adds
-                seen.add(w.tobytes())  # no information about the spread
-                width.add(w)
-                log_k.add(lk)
-            runs[s.name] = (calibrate.predict_series(s, *model), w, lk)
+            group = packs.setdefault(pack_key(s.case), {})
+            group.setdefault(w.tobytes(), (w, lk))  # a series whose case is another's (the stage cache ran it
+            runs[s.name] = (calibrate.predict_series(s, *model), w, lk)  # once) adds nothing about the spread
+        for group in packs.values():  # series on the same packs shift together: one draw's offset, not several
+            width.add(np.hstack([w for w, _ in group.values()]))
+            log_k.add(np.hstack([lk for _, lk in group.values()]))
         n = self.pack_seeds
         self.spreads.append((width, log_k))
         return {name: Correction(width=w.mean(axis=0) - fast.width,
