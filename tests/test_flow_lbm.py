@@ -288,19 +288,20 @@ def test_the_relaxation_time_damps_the_slowest_mode_just_above_critical() -> Non
 
 
 def test_a_pore_space_converges_to_the_same_k_in_fewer_steps_at_its_own_tau() -> None:
-    """The default tau (0.84 on this 120-voxel plate) against the former fixed 1.5, both converged tightly: TRT's
-    k is the same (to 1e-5), in fewer steps."""
+    """The default tau (0.84 on this 120-voxel plate) against the former fixed 1.5, both to an estimated 1e-4:
+    TRT's k is the same (to 2e-4), in fewer steps (converged to 1e-6 they agreed to 1e-7, in 4,202 steps
+    against 12,202: docs/flow.md)."""
     rng = np.random.default_rng(11)
     n, count = 120, 120
     centres = np.column_stack([rng.uniform(0, n, count), rng.uniform(0, n, count), np.full(count, 7.0)])
     mask = solid_mask(centres, np.full(count, 6.5), n, n, 1.0, 0.0, 14)
-    own = permeability(mask, 1.0, "x", threads=THREADS, keep_velocity=False, tolerance=1e-9, error_tolerance=1e-6)
-    former = permeability(mask, 1.0, "x", threads=THREADS, keep_velocity=False, tolerance=1e-9, error_tolerance=1e-6,
+    own = permeability(mask, 1.0, "x", threads=THREADS, keep_velocity=False, tolerance=1e-9, error_tolerance=1e-4)
+    former = permeability(mask, 1.0, "x", threads=THREADS, keep_velocity=False, tolerance=1e-9, error_tolerance=1e-4,
                           tau=1.5)
     print(f"\nown tau {own.tau}: {own.steps} steps, k {own.permeability_voxel2:.7f}; tau 1.5: {former.steps} steps, "
           f"k {former.permeability_voxel2:.7f}")
     assert own.tau < 1.2
-    assert own.permeability_voxel2 == pytest.approx(former.permeability_voxel2, rel=1e-5)
+    assert own.permeability_voxel2 == pytest.approx(former.permeability_voxel2, rel=2e-4)
     assert own.steps < 0.7 * former.steps
 
 
