@@ -22,10 +22,10 @@ covariance over each series' points: an ``offset`` variance (the same for every 
 ``point`` variance, both pooled over the study's distinct packs (:class:`DrawSpread`, :func:`pack_key`),
 times ``1 + 1/n`` for ``n`` draws (the specimen measured is one more draw about the mean of ``n``; for a
 laboratory cell much larger than the model's plates this overstates the term and the misfit comes out low),
-each widened to the Student-t
-predictive variance of its degrees of freedom (two draws can both fall on one side). It is added to the measurements'
-covariance in the likelihood (:func:`proppant_wf.evidence.calibrate.series_residuals`). One draw gives no
-spread: the term is then zero, and the result says so.
+each widened to the Student-t predictive variance of its degrees of freedom (two draws can both fall on one
+side). It is added to the measurements' covariance in the likelihood
+(:func:`proppant_wf.evidence.calibrate.series_residuals`). One draw gives no spread: the term is then zero, and
+the result says so.
 
 **Trust region.** A fit with the correction of one anchor is trusted within that anchor's lattice cell:
 each fitted coordinate (in its fit scale, log for log-uniform priors) is snapped to the nearest multiple of
@@ -124,8 +124,7 @@ def pack_key(case: Any) -> str:
     """What makes a series' pack draws its own: the pack stage's inputs (grains, concentration, plates, seed).
     Series that differ only in the rock, a soak or a hold time are the same specimens, whose draws move them
     together."""
-    return data_hash({k: case.section(k) for k in ("proppant", "size_distribution", "concentration", "plates")}
-                     | {"seed": case.dem.seed})
+    return data_hash(pipeline.pack_inputs(case))
 
 
 def t_factor(dof: int) -> float:

@@ -84,6 +84,12 @@ def _is_terminal(stream) -> bool:
         return False
 
 
+def pack_inputs(case: Case) -> dict[str, Any]:
+    """What the case's own pack is drawn from (the pack stage's inputs): grains, concentration, plates, seed."""
+    return {k: case.section(k) for k in ("proppant", "size_distribution", "concentration", "plates")} | \
+        {"seed": case.dem.seed}
+
+
 def _refuse_a_device_this_machine_lacks(case: Case) -> None:
     """``flow.target: gpu`` where cupy sees no CUDA device: refused before anything runs, not after the DEM."""
     if case.flow.enabled and case.flow.target == "gpu" and "lbm" in case.flow.backends:
@@ -123,8 +129,7 @@ def run(case: Case, out: Path, progress: Progress | None = None, pack: packing.P
     given = None if pack is None else {"centers": pack.centers, "radii": pack.radii, "top": pack.top}
     pack_record = ws.stage(
         "pack",
-        inputs={k: case.section(k) for k in ("proppant", "size_distribution", "concentration", "plates")}
-        | {"seed": case.dem.seed} | ({} if given is None else {"given": given}),
+        inputs=pack_inputs(case) | ({} if given is None else {"given": given}),
         upstream=[],
         run=lambda d: _pack_stage(d, case, pack),
         outputs=["pack.npz"],

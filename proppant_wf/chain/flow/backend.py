@@ -265,9 +265,9 @@ def run_subprocess(prog: str, stage_dir: str | Path, log_file: str, env: Mapping
     env = package_env(env)  # the child runs this checkout's code, whatever its interpreter has installed
     with LogWatch(stage_dir / log_file, watch, flow_progress(prog)) if watch else contextlib.nullcontext():
         out_path.unlink(missing_ok=True)  # an old result must not pass for this run's
-        error = functools.partial(FlowError, solver=f"{prog} flow backend")
+        name = f"{prog} flow backend"
         if not (serve and solver_server.enabled() and solver_server.run_stage(
-                stage_dir, cmd, env, timeout, log_file, OUTPUT_FILE, error)):
-            run_solver([*cmd, str(stage_dir)], error=FlowError, solver=f"{prog} flow backend",
-                       log=stage_dir / log_file, env=env, timeout=timeout, outputs=[out_path])
+                stage_dir, cmd, env, timeout, log_file, OUTPUT_FILE, functools.partial(FlowError, solver=name))):
+            run_solver([*cmd, str(stage_dir)], error=FlowError, solver=name, log=stage_dir / log_file, env=env,
+                       timeout=timeout, outputs=[out_path])
     return json.loads(out_path.read_text())

@@ -556,8 +556,9 @@ class LBMFlowSolver:
         t0 = time.perf_counter()
         # gray (partially saturated) cells: B in (0, 1) per cell, 0 elsewhere; B = 1 is a bounce-back solid
         mask, self.fraction = gray.split(mask, fraction)
-        geometry = pore_geometry(mask, voxel, (settings or FlowSettings()).z_boundary)
-        self.settings = settings = (settings or FlowSettings()).for_pore_space(geometry, self.fraction is not None)
+        settings = settings or FlowSettings()
+        geometry = pore_geometry(mask, voxel, settings.z_boundary)
+        self.settings = settings = settings.for_pore_space(geometry, self.fraction is not None)
         self.mask, self.voxel, self.shape = geometry.mask, geometry.voxel, geometry.shape
         self.n_cells, self.n_fluid, self.porosity = geometry.n_cells, geometry.n_fluid, geometry.porosity
         self.d_h = geometry.d_h
